@@ -1,0 +1,122 @@
+//! Internal force with mixed integration (step 2).
+//!
+//! On a linear simplex the shape gradients are constant, so integrating
+//! `Bᵀ σ` at the element's Gauss point or at its material points differs only
+//! in the weight and the stress used:
+//!
+//! * **filled** element (point volume ≥ `fill_threshold` × element volume):
+//!   one Gauss point with the element volume and the volume-averaged point
+//!   stress — the finite element integral of the continuum;
+//! * **partly filled** element (the free surface): the points themselves,
+//!   `Σ σ_p V_p`, so an element that is half empty carries half the force.
+//!
+//! The pressure part comes from the points (`Σ V_p p_p`, summed during the
+//! mapping); the viscous part `2 μ dev(ε̇)` from the velocity gradient of the
+//! nodal velocities, which is the same for every point of the element.
+
+use nalgebra::SMatrix;
+
+use crate::constitutive::Water;
+use crate::mesh::{simplices_per_cell, GridMesh, Vector};
+use crate::transfer::Elements;
+
+/// How each element is integrated this step.
+#[derive(Debug, Clone, Copy)]
+pub struct IntegrationRule {
+    /// Use the Gauss point in filled elements (mixed integration); otherwise
+    /// always integrate at the points.
+    pub mixed: bool,
+    /// Point volume above which an element counts as filled.
+    pub filled_volume: f64,
+    /// Element volume.
+    pub element_volume: f64,
+}
+
+impl IntegrationRule {
+    /// Integration weight of an element holding point volume `v`.
+    #[inline]
+    pub fn weight(&self, v: f64) -> f64 {
+        if self.mixed && v >= self.filled_volume {
+            self.element_volume
+        } else {
+            v
+        }
+    }
+}
+
+/// Velocity gradient `L = Σ v_k ⊗ ∇N_k` of element `e`.
+#[inline]
+pub fn velocity_gradient<const D: usize>(mesh: &GridMesh<D>, e: usize, velocity: &[Vector<D>]) -> SMatrix<f64, D, D> {
+    let nodes = mesh.element_nodes(e);
+    let grads = mesh.grads(e % simplices_per_cell(D));
+    let mut l = SMatrix::<f64, D, D>::zeros();
+    for k in 0..=D {
+        l += velocity[nodes[k]] * grads[k].transpose();
+    }
+    l
+}
+
+/// Adds `−Σ_e Bᵀ σ_e w_e` to `force` for every element holding points.
+pub fn internal_force<const D: usize>(
+    mesh: &GridMesh<D>,
+    water: &Water,
+    rule: &IntegrationRule,
+    elems: &Elements,
+    velocity: &[Vector<D>],
+    force: &mut [Vector<D>],
+) {
+    let ns = simplices_per_cell(D);
+    let viscous = water.mu > 0.0;
+    for e in 0..elems.volume.len() {
+        let vol = elems.volume[e];
+        if vol <= 0.0 {
+            continue;
+        }
+        let w = rule.weight(vol);
+        let p_mean = elems.pv[e] / vol;
+        let mut sigma = SMatrix::<f64, D, D>::zeros();
+        if viscous {
+            sigma = water.viscous_stress(&velocity_gradient(mesh, e, velocity));
+        }
+        for d in 0..D {
+            sigma[(d, d)] -= p_mean;
+        }
+        let nodes = mesh.element_nodes(e);
+        let grads = mesh.grads(e % ns);
+        for k in 0..=D {
+            force[nodes[k]] -= sigma * grads[k] * w;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::CellKind;
+    use crate::scene::MaterialSpec;
+
+    #[test]
+    fn uniform_pressure_gives_no_interior_force() {
+        let mut mesh = GridMesh::<2>::new(0.1, [0, 0], [3, 3]);
+        for c in 0..mesh.cell_count() {
+            mesh.set_kind(c, CellKind::Domain);
+        }
+        let n = mesh.element_slots();
+        let ve = mesh.element_volume();
+        let mut elems = Elements::new(n);
+        for e in 0..n {
+            elems.volume[e] = ve;
+            elems.pv[e] = ve * 100.0;
+        }
+        let water = Water::new(&MaterialSpec::default());
+        let rule = IntegrationRule { mixed: true, filled_volume: 0.9 * ve, element_volume: ve };
+        let vel = vec![Vector::<2>::zeros(); mesh.node_count()];
+        let mut f = vec![Vector::<2>::zeros(); mesh.node_count()];
+        internal_force(&mesh, &water, &rule, &elems, &vel, &mut f);
+        let interior = mesh.node_index([1, 1]);
+        assert!(f[interior].norm() < 1e-9);
+        // A boundary node is pushed outward by p × its share of the face (0.1 m).
+        let left = mesh.node_index([0, 1]);
+        assert!((f[left][0] + 100.0 * 0.1).abs() < 1e-9, "{:?}", f[left]);
+    }
+}

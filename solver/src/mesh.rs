@@ -1,0 +1,419 @@
+//! The background mesh: a structured box grid split into simplices.
+//!
+//! Every grid cell is split by the Kuhn (Freudenthal) rule into `D!` simplices:
+//! 2 triangles per square, 6 tetrahedra per cube. Simplex `π` of a cell is the
+//! set of local coordinates with `ξ[π0] ≥ ξ[π1] ≥ …`; its vertices are the
+//! corner path `0 → e[π0] → e[π0]+e[π1] → … → (1,…,1)`. The split is the same
+//! in every cell, so neighbouring cells share faces exactly (a conforming
+//! mesh), and a point is located in O(1): floor to the cell, sort the `D`
+//! local coordinates, read off the barycentric weights.
+//!
+//! The rest of the solver only sees elements (an id, `D+1` node ids, constant
+//! shape gradients, a volume) through [`GridMesh::locate`] and friends, so an
+//! unstructured simplex mesh can take this type's place later.
+
+use nalgebra::SVector;
+
+/// A point or vector in `D` dimensions.
+pub type Vector<const D: usize> = SVector<f64, D>;
+
+/// Most nodes an element has (a tetrahedron).
+pub const MAX_NODES: usize = 4;
+
+/// What a grid cell is part of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellKind {
+    /// Not part of the mesh: a point that gets here has left the mesh.
+    Absent,
+    /// Inside the computational domain.
+    Domain,
+    /// In the layer of inflow elements of inflow opening `i`.
+    Inflow(u16),
+    /// In the layer of outflow elements of outflow opening `i`.
+    Outflow(u16),
+}
+
+impl CellKind {
+    /// True for every cell that has elements (domain and boundary layers).
+    pub fn present(self) -> bool {
+        !matches!(self, CellKind::Absent)
+    }
+}
+
+/// Where a point is: its element, the element's nodes and the point's weights.
+#[derive(Debug, Clone, Copy)]
+pub struct Location {
+    /// Grid cell index.
+    pub cell: usize,
+    /// Element index (`cell * D! + simplex type`).
+    pub elem: usize,
+    /// Simplex type within the cell (selects the shape gradients).
+    pub stype: usize,
+    /// Node indices (first `D+1` used).
+    pub nodes: [usize; MAX_NODES],
+    /// Shape function values = barycentric coordinates (first `D+1` used).
+    pub weights: [f64; MAX_NODES],
+}
+
+/// One of the `D!` congruent simplex shapes of a cell.
+#[derive(Debug, Clone)]
+struct SimplexType<const D: usize> {
+    /// Axis order π: the simplex holds ξ[π0] ≥ ξ[π1] ≥ ….
+    perm: [usize; D],
+    /// Node offsets from the cell's first node.
+    node_offsets: [usize; MAX_NODES],
+    /// ∇N of each vertex (constant on a linear simplex), already divided by h.
+    grads: [Vector<D>; MAX_NODES],
+}
+
+/// A uniform grid of `cells` cells of edge `h`, its lower corner at `origin`.
+#[derive(Debug, Clone)]
+pub struct GridMesh<const D: usize> {
+    /// Lower corner of the grid (a node).
+    pub origin: Vector<D>,
+    /// Integer grid coordinates of the origin (origin = `origin_index * h`).
+    pub origin_index: [i64; D],
+    /// Cell edge (m).
+    pub h: f64,
+    /// Number of cells along each axis.
+    pub cells: [usize; D],
+    cell_stride: [usize; D],
+    node_stride: [usize; D],
+    kinds: Vec<CellKind>,
+    types: Vec<SimplexType<D>>,
+}
+
+/// Number of simplices per cell, `D!`.
+pub const fn simplices_per_cell(d: usize) -> usize {
+    match d {
+        1 => 1,
+        2 => 2,
+        3 => 6,
+        _ => panic!("dimension must be 1 to 3"),
+    }
+}
+
+fn permutations<const D: usize>() -> Vec<[usize; D]> {
+    fn rec<const D: usize>(cur: &mut Vec<usize>, out: &mut Vec<[usize; D]>) {
+        if cur.len() == D {
+            let mut p = [0; D];
+            p.copy_from_slice(cur);
+            out.push(p);
+            return;
+        }
+        for a in 0..D {
+            if !cur.contains(&a) {
+                cur.push(a);
+                rec(cur, out);
+                cur.pop();
+            }
+        }
+    }
+    let mut out = Vec::new();
+    rec::<D>(&mut Vec::new(), &mut out);
+    out
+}
+
+/// Lexicographic rank of a permutation of `0..D` (matches [`permutations`]).
+#[inline]
+fn perm_rank<const D: usize>(p: &[usize; D]) -> usize {
+    let mut rank = 0;
+    let mut fact = 1;
+    for i in (0..D).rev() {
+        let smaller = (i + 1..D).filter(|&j| p[j] < p[i]).count();
+        rank += smaller * fact;
+        fact *= D - i;
+    }
+    rank
+}
+
+impl<const D: usize> GridMesh<D> {
+    /// A grid of `cells` cells whose first node sits at `origin_index * h`; all cells absent.
+    pub fn new(h: f64, origin_index: [i64; D], cells: [usize; D]) -> Self {
+        let mut cell_stride = [0; D];
+        let mut node_stride = [0; D];
+        let (mut cs, mut ns) = (1, 1);
+        for d in 0..D {
+            cell_stride[d] = cs;
+            node_stride[d] = ns;
+            cs *= cells[d];
+            ns *= cells[d] + 1;
+        }
+        let origin = Vector::<D>::from_fn(|d, _| origin_index[d] as f64 * h);
+        let types = permutations::<D>()
+            .into_iter()
+            .map(|perm| {
+                let mut node_offsets = [0; MAX_NODES];
+                let mut grads = [Vector::<D>::zeros(); MAX_NODES];
+                let mut off = 0;
+                for k in 0..D {
+                    off += node_stride[perm[k]];
+                    node_offsets[k + 1] = off;
+                }
+                grads[0][perm[0]] = -1.0 / h;
+                for k in 1..D {
+                    grads[k][perm[k - 1]] = 1.0 / h;
+                    grads[k][perm[k]] = -1.0 / h;
+                }
+                grads[D][perm[D - 1]] = 1.0 / h;
+                SimplexType { perm, node_offsets, grads }
+            })
+            .collect();
+        GridMesh {
+            origin,
+            origin_index,
+            h,
+            cells,
+            cell_stride,
+            node_stride,
+            kinds: vec![CellKind::Absent; cells.iter().product()],
+            types,
+        }
+    }
+
+    /// Total number of grid cells (present or not).
+    pub fn cell_count(&self) -> usize {
+        self.kinds.len()
+    }
+    /// Total number of grid nodes.
+    pub fn node_count(&self) -> usize {
+        self.cells.iter().map(|c| c + 1).product()
+    }
+    /// Total number of element slots (`cells × D!`).
+    pub fn element_slots(&self) -> usize {
+        self.kinds.len() * simplices_per_cell(D)
+    }
+    /// Volume of every element (h^D / D!).
+    pub fn element_volume(&self) -> f64 {
+        self.h.powi(D as i32) / simplices_per_cell(D) as f64
+    }
+    /// Shortest element edge, the length `l_e` of the CFL bound (h for both shapes).
+    pub fn min_edge(&self) -> f64 {
+        self.h
+    }
+    /// Smallest altitude of an element (h/√2 for both shapes).
+    pub fn min_altitude(&self) -> f64 {
+        self.types.iter().flat_map(|t| t.grads[..=D].iter().map(|g| 1.0 / g.norm())).fold(f64::INFINITY, f64::min)
+    }
+
+    /// Kind of cell `c`.
+    #[inline]
+    pub fn kind(&self, c: usize) -> CellKind {
+        self.kinds[c]
+    }
+    /// Sets the kind of cell `c`.
+    pub fn set_kind(&mut self, c: usize, k: CellKind) {
+        self.kinds[c] = k;
+    }
+
+    /// Cell index of integer cell coordinates relative to the grid, if inside.
+    #[inline]
+    pub fn cell_index(&self, ijk: [i64; D]) -> Option<usize> {
+        let mut c = 0;
+        for d in 0..D {
+            if ijk[d] < 0 || ijk[d] >= self.cells[d] as i64 {
+                return None;
+            }
+            c += ijk[d] as usize * self.cell_stride[d];
+        }
+        Some(c)
+    }
+    /// Integer coordinates (relative to the grid) of cell `c`.
+    pub fn cell_coords(&self, c: usize) -> [i64; D] {
+        let mut out = [0; D];
+        for d in 0..D {
+            out[d] = ((c / self.cell_stride[d]) % self.cells[d]) as i64;
+        }
+        out
+    }
+    /// Kind of the cell at relative coordinates, `Absent` outside the grid.
+    pub fn kind_at(&self, ijk: [i64; D]) -> CellKind {
+        self.cell_index(ijk).map_or(CellKind::Absent, |c| self.kinds[c])
+    }
+    /// Lower corner of cell `c`.
+    pub fn cell_min(&self, c: usize) -> Vector<D> {
+        let ijk = self.cell_coords(c);
+        Vector::<D>::from_fn(|d, _| self.origin[d] + ijk[d] as f64 * self.h)
+    }
+    /// Integer coordinates (relative to the grid) of node `n`.
+    pub fn node_coords(&self, n: usize) -> [i64; D] {
+        let mut out = [0; D];
+        for d in 0..D {
+            out[d] = ((n / self.node_stride[d]) % (self.cells[d] + 1)) as i64;
+        }
+        out
+    }
+    /// Position of node `n`.
+    pub fn node_position(&self, n: usize) -> Vector<D> {
+        let ijk = self.node_coords(n);
+        Vector::<D>::from_fn(|d, _| self.origin[d] + ijk[d] as f64 * self.h)
+    }
+    /// Node index of relative integer node coordinates (must be inside).
+    pub fn node_index(&self, ijk: [i64; D]) -> usize {
+        (0..D).map(|d| ijk[d] as usize * self.node_stride[d]).sum()
+    }
+    /// First node of cell `c` (its lower corner).
+    #[inline]
+    fn cell_base_node(&self, c: usize) -> usize {
+        let mut n = 0;
+        for d in 0..D {
+            n += ((c / self.cell_stride[d]) % self.cells[d]) * self.node_stride[d];
+        }
+        n
+    }
+
+    /// Cell containing `x` (by floor), without looking at its kind.
+    #[inline]
+    pub fn cell_of(&self, x: &Vector<D>) -> Option<usize> {
+        let mut ijk = [0i64; D];
+        for d in 0..D {
+            ijk[d] = ((x[d] - self.origin[d]) / self.h).floor() as i64;
+        }
+        self.cell_index(ijk)
+    }
+
+    /// Locates `x`: its cell, element, nodes and shape function values.
+    ///
+    /// Returns `None` outside the grid. The cell may be [`CellKind::Absent`];
+    /// callers check [`GridMesh::kind`].
+    #[inline]
+    pub fn locate(&self, x: &Vector<D>) -> Option<Location> {
+        let inv_h = 1.0 / self.h;
+        let mut c = 0usize;
+        let mut base = 0usize;
+        let mut xi = [0.0f64; D];
+        for d in 0..D {
+            let r = (x[d] - self.origin[d]) * inv_h;
+            let f = r.floor();
+            if !(f >= 0.0 && f < self.cells[d] as f64) {
+                return None;
+            }
+            let i = f as usize;
+            c += i * self.cell_stride[d];
+            base += i * self.node_stride[d];
+            xi[d] = r - f;
+        }
+        // Sort the axes by decreasing local coordinate: that order names the simplex.
+        let mut perm = [0usize; D];
+        for (d, p) in perm.iter_mut().enumerate() {
+            *p = d;
+        }
+        for i in 1..D {
+            let mut j = i;
+            while j > 0 && xi[perm[j - 1]] < xi[perm[j]] {
+                perm.swap(j - 1, j);
+                j -= 1;
+            }
+        }
+        let stype = perm_rank(&perm);
+        let t = &self.types[stype];
+        let mut weights = [0.0; MAX_NODES];
+        weights[0] = 1.0 - xi[perm[0]];
+        for k in 1..D {
+            weights[k] = xi[perm[k - 1]] - xi[perm[k]];
+        }
+        weights[D] = xi[perm[D - 1]];
+        let mut nodes = [0; MAX_NODES];
+        for k in 0..=D {
+            nodes[k] = base + t.node_offsets[k];
+        }
+        Some(Location { cell: c, elem: c * simplices_per_cell(D) + stype, stype, nodes, weights })
+    }
+
+    /// Shape function gradients of simplex type `stype` (first `D+1` used).
+    #[inline]
+    pub fn grads(&self, stype: usize) -> &[Vector<D>; MAX_NODES] {
+        &self.types[stype].grads
+    }
+
+    /// Nodes of element `e` (first `D+1` used).
+    #[inline]
+    pub fn element_nodes(&self, e: usize) -> [usize; MAX_NODES] {
+        let ns = simplices_per_cell(D);
+        let (c, s) = (e / ns, e % ns);
+        let base = self.cell_base_node(c);
+        let t = &self.types[s];
+        let mut out = [0; MAX_NODES];
+        for k in 0..=D {
+            out[k] = base + t.node_offsets[k];
+        }
+        out
+    }
+
+    /// Local (unit-cell) vertex coordinates of simplex type `s`.
+    pub fn local_vertices(&self, s: usize) -> [Vector<D>; MAX_NODES] {
+        let perm = self.types[s].perm;
+        let mut v = [Vector::<D>::zeros(); MAX_NODES];
+        for k in 1..=D {
+            v[k] = v[k - 1];
+            v[k][perm[k - 1]] = 1.0;
+        }
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn full<const D: usize>(n: usize) -> GridMesh<D> {
+        let mut m = GridMesh::<D>::new(0.1, [0; D], [n; D]);
+        for c in 0..m.cell_count() {
+            m.set_kind(c, CellKind::Domain);
+        }
+        m
+    }
+
+    fn check_partition<const D: usize>() {
+        let m = full::<D>(3);
+        // Weights are a partition of unity, non-negative, and reproduce x linearly.
+        let mut seed = 12345u64;
+        for _ in 0..2000 {
+            let x = Vector::<D>::from_fn(|_, _| {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (seed >> 11) as f64 / (1u64 << 53) as f64 * 0.3
+            });
+            let loc = m.locate(&x).unwrap();
+            let s: f64 = loc.weights[..=D].iter().sum();
+            assert!((s - 1.0).abs() < 1e-12);
+            assert!(loc.weights[..=D].iter().all(|&w| w >= -1e-12));
+            let mut xr = Vector::<D>::zeros();
+            let mut grad_sum = Vector::<D>::zeros();
+            for k in 0..=D {
+                xr += m.node_position(loc.nodes[k]) * loc.weights[k];
+                grad_sum += m.grads(loc.stype)[k];
+            }
+            assert!((xr - x).norm() < 1e-12, "{xr:?} vs {x:?}");
+            assert!(grad_sum.norm() < 1e-9);
+            // Gradients reproduce the identity: Σ x_k ⊗ ∇N_k = I.
+            let mut id = nalgebra::SMatrix::<f64, D, D>::zeros();
+            for k in 0..=D {
+                id += m.node_position(loc.nodes[k]) * m.grads(loc.stype)[k].transpose();
+            }
+            assert!((id - nalgebra::SMatrix::<f64, D, D>::identity()).norm() < 1e-9);
+            assert_eq!(m.element_nodes(loc.elem), loc.nodes);
+        }
+    }
+
+    #[test]
+    fn triangles_locate_and_interpolate() {
+        check_partition::<2>();
+        let m = full::<2>(2);
+        assert!((m.min_altitude() - 0.1 / 2f64.sqrt()).abs() < 1e-12);
+        assert!((m.element_volume() - 0.005).abs() < 1e-15);
+    }
+
+    #[test]
+    fn tetrahedra_locate_and_interpolate() {
+        check_partition::<3>();
+        let m = full::<3>(2);
+        assert!((m.min_altitude() - 0.1 / 2f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn outside_is_none() {
+        let m = full::<2>(2);
+        assert!(m.locate(&Vector::<2>::new(-0.01, 0.1)).is_none());
+        assert!(m.locate(&Vector::<2>::new(0.1, 0.2000001)).is_none());
+    }
+}

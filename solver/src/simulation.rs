@@ -1,0 +1,873 @@
+//! The pipeline: a simulation owns its state and advances it one explicit step
+//! at a time, in the order of SOLVER.md §3.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use crate::boundary::{seed_cell, Boundaries, NO_INFLOW};
+use crate::constitutive::Water;
+use crate::error::{SceneError, SolverError};
+use crate::geometry::{to_box, to_vector, Geometry};
+use crate::integration::{internal_force, IntegrationRule};
+use crate::mesh::{simplices_per_cell, CellKind, GridMesh, Vector};
+use crate::outputs::{self, Metric, MetricKind, Report, SectionProbe, SectionSample, SeriesKind};
+use crate::particles::{Particles, SortScratch};
+use crate::scene::{InitialStress, OutflowPressure, Scene};
+use crate::smoothing::{strain_increments, SmoothingScratch};
+use crate::timestep::{StepLimit, TimeStepper};
+use crate::transfer::{self, Accum, Elements, Grid, PositionInputs};
+
+/// Progress of a running simulation, as handed to an [`Observer`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Steps taken.
+    pub step: u64,
+    /// Simulated time (s).
+    pub time: f64,
+    /// Simulated end time (s).
+    pub end_time: f64,
+    /// Last time step (s).
+    pub dt: f64,
+    /// Current number of points.
+    pub particles: usize,
+    /// Wall time since the start of stepping (s).
+    pub wall_seconds: f64,
+    /// Mean steps per wall second so far.
+    pub steps_per_second: f64,
+    /// Estimated wall seconds to the end.
+    pub eta_seconds: f64,
+}
+
+/// Particle state at a snapshot time, in 3-component form for writers.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    /// Snapshot number (0-based).
+    pub index: usize,
+    /// Simulated time (s).
+    pub time: f64,
+    /// Positions (z = 0 in 2D).
+    pub positions: Vec<[f64; 3]>,
+    /// Velocities.
+    pub velocities: Vec<[f64; 3]>,
+    /// Pressures (Pa).
+    pub pressure: Vec<f64>,
+    /// Densities (kg/m³).
+    pub density: Vec<f64>,
+}
+
+/// Receives what a run produces while it runs. Every method has a default
+/// that ignores the event.
+pub trait Observer {
+    /// Called at a bounded rate (about five times per wall second) and at the end.
+    fn progress(&mut self, _p: &Progress) {}
+    /// Called when a section sample is taken.
+    fn section(&mut self, _s: &SectionSample) {}
+    /// Whether snapshots should be built at all (they cost a copy of the points).
+    fn wants_snapshots(&self) -> bool {
+        false
+    }
+    /// Called at each snapshot time when [`Observer::wants_snapshots`] is true.
+    fn snapshot(&mut self, _s: &Snapshot) {}
+}
+
+/// An observer that ignores everything.
+pub struct Silent;
+impl Observer for Silent {}
+
+/// Running extremes for the report.
+#[derive(Debug, Clone)]
+struct RunStats {
+    max_speed: f64,
+    min_density: f64,
+    max_density: f64,
+    dt_min: f64,
+    dt_max: f64,
+    dt_sum: f64,
+    particles_max: usize,
+    particle_steps: f64,
+    projected: u64,
+}
+
+/// A simulation in `D` dimensions, built from a validated scene.
+pub struct Simulation<const D: usize> {
+    scene: Scene,
+    geo: Geometry<D>,
+    water: Water,
+    gravity: Vector<D>,
+    g: f64,
+    rule: IntegrationRule,
+    stepper: TimeStepper,
+    bounds: Boundaries<D>,
+    particles: Particles<D>,
+    grid: Grid<D>,
+    elems: Elements,
+    acc: Vec<Accum<D>>,
+    smoothing: SmoothingScratch,
+    sort: SortScratch<D>,
+    flags: Vec<u8>,
+    time: f64,
+    steps: u64,
+    dt: f64,
+    limit: StepLimit,
+    max_speed: f64,
+    mass_initial: f64,
+    particles_initial: usize,
+    stats: RunStats,
+    features: Vec<String>,
+    /// Bed level (lowest domain y) and left wall (lowest domain x).
+    bed: f64,
+    left: f64,
+    x_range: (f64, f64),
+}
+
+impl<const D: usize> Simulation<D> {
+    /// Builds the mesh, boundaries and initial points of a scene.
+    ///
+    /// The scene must ask for this dimension; it is validated again here.
+    pub fn new(scene: &Scene) -> Result<Self, SolverError> {
+        scene.validate()?;
+        if scene.dimension != D {
+            return Err(SceneError::Invalid {
+                field: "dimension".into(),
+                value: scene.dimension.to_string(),
+                allowed: format!("{D} for this simulation type"),
+            }
+            .into());
+        }
+        let geo = Geometry::<D>::build(scene)?;
+        let water = Water::new(&scene.material);
+        let gravity = to_vector::<D>(&scene.gravity, 0.0);
+        let g = scene.g();
+        let mesh = &geo.mesh;
+        let ve = mesh.element_volume();
+        let filled_volume = scene.integration.fill_threshold * ve;
+        let rule = IntegrationRule { mixed: scene.integration.mixed, filled_volume, element_volume: ve };
+        let stepper = TimeStepper::new(&water, D, mesh.min_edge(), scene.time.courant, scene.time.max_dt);
+        let bounds = Boundaries::new(scene, &geo, &water);
+
+        // Capacity: a full domain plus the layers, so inflow never reallocates.
+        let ppe = scene.particles.per_element;
+        let ns = simplices_per_cell(D);
+        let present = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).count();
+        let mut particles = Particles::with_capacity(present * ns * ppe + 16);
+        seed_water(scene, &geo, &water, g, &mut particles)?;
+        let mut bounds = bounds;
+        for inflow in &mut bounds.inflows {
+            inflow.start(&mut particles, 0.0);
+        }
+        let threads = rayon::current_num_threads().max(1);
+        let nodes = mesh.node_count();
+        let slots = mesh.element_slots();
+        let mut features = Vec::new();
+        if scene.integration.mixed {
+            features.push("mixed_integration".to_string());
+        }
+        if scene.integration.strain_smoothing {
+            features.push("strain_smoothing".to_string());
+        }
+        if scene.integration.pressure_smoothing {
+            features.push("pressure_smoothing".to_string());
+        }
+        if water.mu > 0.0 {
+            features.push("viscosity".to_string());
+        }
+        if !scene.inflow.is_empty() {
+            features.push("inflow".to_string());
+        }
+        if !scene.outflow.is_empty() {
+            features.push("outflow".to_string());
+            if scene.outflow.iter().any(|o| o.pressure != OutflowPressure::Zero) {
+                features.push("outflow_pressure".to_string());
+            }
+        }
+        if !scene.sections.is_empty() {
+            features.push("sections".to_string());
+        }
+        features.push(match scene.boundary.walls {
+            crate::scene::WallKind::Slip => "slip_walls".to_string(),
+            crate::scene::WallKind::NoSlip => "no_slip_walls".to_string(),
+        });
+        let (mut bed, mut left) = (f64::INFINITY, f64::INFINITY);
+        let mut xmax = f64::NEG_INFINITY;
+        for b in &scene.mesh.boxes {
+            let (lo, hi) = to_box::<D>(&b.min, &b.max, geo.thickness);
+            bed = bed.min(lo[1]);
+            left = left.min(lo[0]);
+            xmax = xmax.max(hi[0]);
+        }
+        let mass_initial = particles.total_mass();
+        let n0 = particles.len();
+        let mut sim = Simulation {
+            scene: scene.clone(),
+            water,
+            gravity,
+            g,
+            rule,
+            stepper,
+            bounds,
+            particles,
+            grid: Grid::new(nodes),
+            elems: Elements::new(slots),
+            acc: (0..threads).map(|_| Accum::new(nodes, slots)).collect(),
+            smoothing: SmoothingScratch::new(nodes),
+            sort: SortScratch::default(),
+            flags: Vec::new(),
+            time: 0.0,
+            steps: 0,
+            dt: 0.0,
+            limit: StepLimit::Acoustic,
+            max_speed: 0.0,
+            mass_initial,
+            particles_initial: n0,
+            stats: RunStats {
+                max_speed: 0.0,
+                min_density: f64::INFINITY,
+                max_density: f64::NEG_INFINITY,
+                dt_min: f64::INFINITY,
+                dt_max: 0.0,
+                dt_sum: 0.0,
+                particles_max: n0,
+                particle_steps: 0.0,
+                projected: 0,
+            },
+            features,
+            bed,
+            left,
+            x_range: (left, xmax),
+            geo,
+        };
+        sim.max_speed = sim.particles.v.iter().map(|v| v.norm()).fold(0.0, f64::max);
+        for (&r, _) in sim.particles.density.iter().zip(0..) {
+            sim.stats.min_density = sim.stats.min_density.min(r);
+            sim.stats.max_density = sim.stats.max_density.max(r);
+        }
+        sim.particles.sort_by_cell(&sim.geo.mesh, &mut sim.sort);
+        Ok(sim)
+    }
+
+    /// The mesh.
+    pub fn mesh(&self) -> &GridMesh<D> {
+        &self.geo.mesh
+    }
+    /// The points.
+    pub fn particles(&self) -> &Particles<D> {
+        &self.particles
+    }
+    /// Material constants.
+    pub fn water(&self) -> &Water {
+        &self.water
+    }
+    /// Simulated time (s).
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+    /// Last time step (s) and the bound that set it.
+    pub fn last_dt(&self) -> (f64, StepLimit) {
+        (self.dt, self.limit)
+    }
+    /// The time step the next step would take at rest, and the bound that sets it.
+    pub fn initial_dt(&self) -> (f64, StepLimit) {
+        self.stepper.dt(self.max_speed)
+    }
+    /// Mass created by inflows since t = 0 (excluding the pre-filled layer).
+    pub fn mass_in(&self) -> f64 {
+        self.bounds.inflows.iter().map(|i| i.mass_in - i.batch_mass()).sum()
+    }
+    /// Mass removed by outflows.
+    pub fn mass_out(&self) -> f64 {
+        self.bounds.outflows.iter().map(|o| o.mass_out).sum()
+    }
+    /// Mass-balance error relative to the larger of the initial and inflow mass.
+    pub fn mass_balance_error(&self) -> f64 {
+        let now = self.particles.total_mass();
+        let scale = self.mass_initial.max(self.mass_in()).max(f64::MIN_POSITIVE);
+        (self.mass_initial + self.mass_in() - self.mass_out() - now).abs() / scale
+    }
+    /// Pressure of point `i` (Pa).
+    pub fn pressure(&self, i: usize) -> f64 {
+        self.water.pressure(self.particles.density[i])
+    }
+    /// Bed level used by the floor series (lowest y of the domain).
+    pub fn bed(&self) -> f64 {
+        self.bed
+    }
+
+    /// Advances one explicit step, in the order of SOLVER.md §3. `stop_at`
+    /// shortens the step so that it ends exactly on a sampling time.
+    pub fn step(&mut self, stop_at: f64) -> Result<(), SolverError> {
+        let (mut dt, limit) = self.stepper.dt(self.max_speed);
+        // Land exactly on the next sampling time without leaving a sliver of a
+        // step: within two steps of it, split what remains evenly.
+        let remaining = stop_at - self.time;
+        if remaining > 0.0 {
+            if remaining <= dt {
+                dt = remaining;
+            } else if remaining < 2.0 * dt {
+                dt = 0.5 * remaining;
+            }
+        }
+        let (t0, t1) = (self.time, self.time + dt);
+        let mesh = &self.geo.mesh;
+        let nodes = &self.bounds.nodes;
+
+        // 1. Map point mass, momentum and volume to the nodes; element sums.
+        transfer::map_to_grid(mesh, &self.water, &self.particles, &mut self.acc, &mut self.grid, &mut self.elems);
+
+        // Nodal velocity with the kinematic conditions (for the viscous rate).
+        let inflow_v0: Vec<Vector<D>> = self.bounds.inflows.iter().map(|i| i.velocity(t0)).collect();
+        let inflow_v1: Vec<Vector<D>> = self.bounds.inflows.iter().map(|i| i.velocity(t1)).collect();
+        {
+            let grid = &mut self.grid;
+            for n in 0..grid.mass.len() {
+                let m = grid.mass[n];
+                let mut v = if m > 0.0 { grid.momentum[n] / m } else { Vector::<D>::zeros() };
+                nodes.apply_walls(n, &mut v);
+                if nodes.inflow[n] != NO_INFLOW {
+                    v = inflow_v0[nodes.inflow[n] as usize];
+                }
+                grid.velocity[n] = v;
+            }
+        }
+
+        // 2. Internal force (mixed integration) and boundary tractions.
+        self.grid.force.fill(Vector::<D>::zeros());
+        internal_force(mesh, &self.water, &self.rule, &self.elems, &self.grid.velocity, &mut self.grid.force);
+        let ns = simplices_per_cell(D);
+        for out in &mut self.bounds.outflows {
+            let ev = &self.elems.volume;
+            out.apply_traction(
+                mesh,
+                &self.water,
+                self.g,
+                dt,
+                |c| ev[c * ns..(c + 1) * ns].iter().sum(),
+                &mut self.grid.force,
+            );
+        }
+
+        // 3. Nodal acceleration a = F/M + g; walls; inflow nodes follow the inflow history.
+        {
+            let grid = &mut self.grid;
+            for n in 0..grid.mass.len() {
+                let m = grid.mass[n];
+                let mut a = if m > 0.0 { grid.force[n] / m + self.gravity } else { Vector::<D>::zeros() };
+                nodes.apply_walls(n, &mut a);
+                if nodes.inflow[n] != NO_INFLOW {
+                    let i = nodes.inflow[n] as usize;
+                    a = (inflow_v1[i] - inflow_v0[i]) / dt;
+                }
+                grid.accel[n] = a;
+            }
+        }
+
+        // 4. Point velocities v += Δt Σ N a (with pressure smoothing), and the
+        //    updated momentum mapped back to the nodes.
+        transfer::update_velocities(
+            mesh,
+            &mut self.particles,
+            &self.grid.accel,
+            &self.elems,
+            self.scene.integration.pressure_smoothing,
+            self.rule.filled_volume,
+            dt,
+            &mut self.acc,
+            &mut self.grid.momentum,
+        );
+        {
+            let grid = &mut self.grid;
+            for n in 0..grid.mass.len() {
+                let m = grid.mass[n];
+                let mut v = if m > 0.0 { grid.momentum[n] / m } else { Vector::<D>::zeros() };
+                nodes.apply_walls(n, &mut v);
+                if nodes.inflow[n] != NO_INFLOW {
+                    v = inflow_v1[nodes.inflow[n] as usize];
+                }
+                grid.velocity[n] = v;
+            }
+        }
+
+        // 6. Volumetric strain increment Δε = B Δu per element, smoothed.
+        strain_increments(
+            mesh,
+            &self.grid.velocity,
+            dt,
+            self.rule.filled_volume,
+            self.scene.integration.strain_smoothing.then_some(self.scene.integration.smoothing_weight),
+            &mut self.elems,
+            &mut self.smoothing,
+        );
+
+        // 5, 7, 8. Positions x += Δt Σ N v; density ρ /= (1 + Δε_vol) and with it
+        //          the pressure; free-surface and cavitation rules.
+        let inputs = PositionInputs {
+            mesh,
+            water: &self.water,
+            velocity: &self.grid.velocity,
+            node_volume: &self.grid.volume,
+            full_volume: &nodes.full_volume,
+            elems: &self.elems,
+            filled_volume: self.rule.filled_volume,
+            free_surface_fill: self.scene.material.free_surface_fill,
+            dt,
+        };
+        let st = transfer::update_positions(&inputs, &mut self.particles, &mut self.flags);
+
+        // Stability monitor: stop before reporting garbage.
+        self.time = t1;
+        self.steps += 1;
+        self.dt = dt;
+        self.limit = limit;
+        self.check(&st)?;
+
+        // Outflow: remove points that entered an outflow layer.
+        if st.flagged > 0 {
+            for (i, &f) in self.flags.iter().enumerate() {
+                if f != 0 {
+                    let o = &mut self.bounds.outflows[f as usize - 1];
+                    o.mass_out += self.particles.mass[i];
+                    o.removed += 1;
+                }
+            }
+            self.particles.retain_unflagged(&self.flags);
+        }
+        // Inflow: new batches once the last one has travelled a cell.
+        let before = self.particles.len();
+        for inflow in &mut self.bounds.inflows {
+            inflow.advance(&mut self.particles, t1, dt);
+        }
+        let sort_every = self.scene.integration.sort_interval as u64;
+        if (sort_every > 0 && self.steps.is_multiple_of(sort_every)) || self.particles.len() != before {
+            self.particles.sort_by_cell(mesh, &mut self.sort);
+        }
+
+        let s = &mut self.stats;
+        self.max_speed = st.max_speed2.0.sqrt();
+        s.max_speed = s.max_speed.max(self.max_speed);
+        s.min_density = s.min_density.min(st.min_density.0);
+        s.max_density = s.max_density.max(st.max_density.0);
+        s.dt_min = s.dt_min.min(dt);
+        s.dt_max = s.dt_max.max(dt);
+        s.dt_sum += dt;
+        s.particles_max = s.particles_max.max(self.particles.len());
+        s.particle_steps += before as f64;
+        s.projected += st.projected as u64;
+        Ok(())
+    }
+
+    fn check(&self, st: &transfer::PassStats) -> Result<(), SolverError> {
+        let fail = |i: usize, what: String| {
+            let position = self
+                .particles
+                .x
+                .get(i)
+                .map(|x| format!("({})", x.iter().map(|c| format!("{c:.4}")).collect::<Vec<_>>().join(", ")))
+                .unwrap_or_default();
+            Err(SolverError::Unstable { step: self.steps, time: self.time, point: i, position, what })
+        };
+        if let Some(i) = st.non_finite {
+            return fail(i, "non-finite position, velocity or density (NaN or infinity)".into());
+        }
+        let c = self.water.wave_speed();
+        let limit = self.scene.stability.max_mach * c;
+        let speed = st.max_speed2.0.sqrt();
+        if speed > limit {
+            return fail(
+                st.max_speed2.1,
+                format!(
+                    "speed {speed:.3} m/s exceeds stability.max_mach × c = {:.3} × {c:.3} m/s",
+                    self.scene.stability.max_mach
+                ),
+            );
+        }
+        let band = &self.scene.stability.density_band;
+        let rho0 = self.water.rho0;
+        if st.max_density.0 > band[1] * rho0 {
+            return fail(
+                st.max_density.1,
+                format!("density {:.3} kg/m³ above stability.density_band {:.3} × ρ0", st.max_density.0, band[1]),
+            );
+        }
+        if st.min_density.0 < band[0] * rho0 {
+            return fail(
+                st.min_density.1,
+                format!("density {:.3} kg/m³ below stability.density_band {:.3} × ρ0", st.min_density.0, band[0]),
+            );
+        }
+        if let Some(i) = st.escaped {
+            return fail(i, "left the mesh where there is no outflow".into());
+        }
+        Ok(())
+    }
+
+    fn probe(&self) -> SectionProbe<'_, D> {
+        let thickness = if D == 3 {
+            let (lo, hi) =
+                to_box::<D>(&self.scene.mesh.boxes[0].min, &self.scene.mesh.boxes[0].max, self.geo.thickness);
+            hi[2] - lo[2]
+        } else {
+            1.0
+        };
+        SectionProbe {
+            parts: &self.particles,
+            water: &self.water,
+            cell: self.geo.mesh.h,
+            thickness,
+            x_range: self.x_range,
+        }
+    }
+
+    /// Bed under x: the lowest domain cell of the column just upstream of x.
+    pub fn bed_at(&self, x: f64) -> f64 {
+        let mesh = &self.geo.mesh;
+        let h = mesh.h;
+        let i = ((x - 1e-9 * h - mesh.origin[0]) / h).floor() as i64;
+        let mut lowest = f64::INFINITY;
+        for c in 0..mesh.cell_count() {
+            if mesh.kind(c) == CellKind::Domain && mesh.cell_coords(c)[0] == i {
+                lowest = lowest.min(mesh.cell_min(c)[1]);
+            }
+        }
+        if lowest.is_finite() {
+            lowest
+        } else {
+            self.bed
+        }
+    }
+
+    /// Samples section `k` of the scene now.
+    pub fn sample_section(&self, k: usize) -> SectionSample {
+        let s = &self.scene.sections[k];
+        let bed = s.bed.unwrap_or_else(|| self.bed_at(s.x));
+        let hw = s.half_width.unwrap_or(self.geo.mesh.h / 10.0);
+        self.probe().sample(&s.name, s.x, bed, hw, s.bins, self.time, self.g, self.scene.output.critical_depth)
+    }
+
+    fn series_value(&self, kind: SeriesKind) -> f64 {
+        let h = self.geo.mesh.h;
+        match kind {
+            SeriesKind::FrontX => outputs::front_x(&self.particles, self.bed, h),
+            SeriesKind::BackHeight => outputs::back_height(&self.particles, self.left, h),
+            SeriesKind::BottomPressure => self.bottom_pressure(),
+            SeriesKind::Particles => self.particles.len() as f64,
+            SeriesKind::Mass => self.particles.total_mass(),
+            SeriesKind::MaxSpeed => self.max_speed,
+            SeriesKind::Energy => outputs::total_energy(&self.particles, &self.water, &self.gravity),
+            SeriesKind::InflowMass => self.mass_in(),
+            SeriesKind::OutflowMass => self.mass_out(),
+            SeriesKind::Dt => self.dt,
+        }
+    }
+
+    fn bottom_pressure(&self) -> f64 {
+        outputs::bed_pressure(&self.particles, &self.water, self.g, self.bed, self.geo.mesh.h, f64::MIN, f64::MAX)
+    }
+
+    /// Builds a snapshot of the points.
+    pub fn snapshot(&self, index: usize) -> Snapshot {
+        let pad = |v: &Vector<D>| {
+            let mut a = [0.0; 3];
+            for d in 0..D {
+                a[d] = v[d];
+            }
+            a
+        };
+        Snapshot {
+            index,
+            time: self.time,
+            positions: self.particles.x.iter().map(pad).collect(),
+            velocities: self.particles.v.iter().map(pad).collect(),
+            pressure: self.particles.density.iter().map(|&r| self.water.pressure(r)).collect(),
+            density: self.particles.density.clone(),
+        }
+    }
+
+    /// Runs to the scene's end time, reporting to `observer` and stopping when
+    /// `cancel` is raised (checked every step).
+    pub fn run(&mut self, observer: &mut dyn Observer, cancel: &AtomicBool) -> Result<Report, SolverError> {
+        let scene = self.scene.clone();
+        let end = scene.time.end;
+        let eps = 1e-9 * end;
+        let series_kinds: Vec<SeriesKind> = scene.output.series.iter().filter_map(|s| SeriesKind::parse(s)).collect();
+        let mut series: BTreeMap<String, Vec<[f64; 2]>> =
+            series_kinds.iter().map(|k| (k.name().to_string(), Vec::new())).collect();
+        let mut next_series = 0.0;
+        // Pending sampling times: (time, section index or None for a snapshot).
+        let mut events: Vec<(f64, Option<usize>)> = Vec::new();
+        for (k, s) in scene.sections.iter().enumerate() {
+            events.extend(s.times.iter().map(|&t| (t, Some(k))));
+        }
+        if observer.wants_snapshots() {
+            events.extend(scene.output.snapshot_times.iter().map(|&t| (t, None)));
+        }
+        events.retain(|e| e.0 <= end + eps);
+        events.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut next_event = 0;
+        let mut sections = Vec::new();
+        let mut snapshots = 0usize;
+        let outflow_window = scene.metrics.iter().filter_map(|m| m.window).fold(0.2f64, f64::max);
+        let mut outflow_mark: Option<(f64, f64)> = None;
+        let energy0 = outputs::total_energy(&self.particles, &self.water, &self.gravity);
+
+        let start = Instant::now();
+        let mut last_progress = 0.0;
+        let max_steps = scene.time.max_steps.unwrap_or(u64::MAX);
+        let mut stopped_early = false;
+        loop {
+            // Sampling due at the current time.
+            while next_event < events.len() && events[next_event].0 <= self.time + eps {
+                match events[next_event].1 {
+                    Some(k) => {
+                        let s = self.sample_section(k);
+                        observer.section(&s);
+                        sections.push(s);
+                    }
+                    None => {
+                        observer.snapshot(&self.snapshot(snapshots));
+                        snapshots += 1;
+                    }
+                }
+                next_event += 1;
+            }
+            if !series_kinds.is_empty() && self.time + eps >= next_series {
+                for k in &series_kinds {
+                    let v = self.series_value(*k);
+                    series.get_mut(k.name()).expect("series exists").push([self.time, v]);
+                }
+                next_series = self.time + scene.output.series_interval;
+            }
+            if outflow_mark.is_none() && self.time + eps >= end - outflow_window {
+                outflow_mark = Some((self.time, self.mass_out()));
+            }
+            if self.time >= end - eps {
+                break;
+            }
+            if self.steps >= max_steps {
+                stopped_early = true;
+                break;
+            }
+            if cancel.load(Ordering::Relaxed) {
+                return Err(SolverError::Cancelled { step: self.steps, time: self.time });
+            }
+            let stop_at = events.get(next_event).map_or(end, |e| e.0.min(end));
+            self.step(stop_at)?;
+            let wall = start.elapsed().as_secs_f64();
+            if wall - last_progress >= 0.2 {
+                last_progress = wall;
+                observer.progress(&self.progress(wall));
+            }
+        }
+        let wall = start.elapsed().as_secs_f64();
+        observer.progress(&self.progress(wall));
+        let energy1 = outputs::total_energy(&self.particles, &self.water, &self.gravity);
+        let metrics = self.metrics(&sections, outflow_mark);
+        Ok(self.report(wall, metrics, series, sections, (energy0, energy1), stopped_early))
+    }
+
+    fn progress(&self, wall: f64) -> Progress {
+        let end = self.scene.time.end;
+        let sps = if wall > 0.0 { self.steps as f64 / wall } else { 0.0 };
+        let eta = if self.time > 0.0 { wall * (end - self.time).max(0.0) / self.time } else { f64::INFINITY };
+        Progress {
+            step: self.steps,
+            time: self.time,
+            end_time: end,
+            dt: self.dt,
+            particles: self.particles.len(),
+            wall_seconds: wall,
+            steps_per_second: sps,
+            eta_seconds: eta,
+        }
+    }
+
+    /// Reference depth: the first inflow's opening height, else the first water body's.
+    fn reference_depth(&self) -> Option<f64> {
+        if let Some(i) = self.scene.inflow.first() {
+            if i.face.axis() != 1 {
+                return Some(i.max[1] - i.min[1]);
+            }
+        }
+        self.scene.water.first().map(|w| w.surface.unwrap_or(w.max[1]) - w.min[1])
+    }
+
+    fn metrics(&self, sections: &[SectionSample], outflow_mark: Option<(f64, f64)>) -> Vec<Metric> {
+        let h = self.geo.mesh.h;
+        let rho0 = self.water.rho0;
+        let yc = self.scene.output.critical_depth;
+        let (xlo, xhi) = self.x_range;
+        let mid = (xlo + 0.25 * (xhi - xlo), xlo + 0.75 * (xhi - xlo));
+        let inflow_v = self.bounds.inflows.first().map(|i| i.hydrograph.at(self.time));
+        let mut out = Vec::new();
+        for spec in &self.scene.metrics {
+            let Some(kind) = MetricKind::parse(&spec.name) else { continue };
+            let from = spec.from.unwrap_or(mid.0);
+            let to = spec.to.unwrap_or(mid.1);
+            let last_section = |name: &str| sections.iter().rev().find(|s| s.name == name);
+            let (value, default_ref) = match kind {
+                MetricKind::BottomPressure => {
+                    let v = outputs::bed_pressure(
+                        &self.particles,
+                        &self.water,
+                        self.g,
+                        self.bed,
+                        h,
+                        spec.from.unwrap_or(f64::MIN),
+                        spec.to.unwrap_or(f64::MAX),
+                    );
+                    (v, self.reference_depth().map(|d| rho0 * self.g * d))
+                }
+                MetricKind::FrontX => (outputs::front_x(&self.particles, self.bed, h), None),
+                MetricKind::Depth => {
+                    let probe = self.probe();
+                    let n = ((to - from) / h).round().max(1.0) as usize;
+                    let mean =
+                        (0..=n).map(|k| probe.depth(from + (to - from) * k as f64 / n as f64, self.bed)).sum::<f64>()
+                            / (n + 1) as f64;
+                    (mean, self.reference_depth())
+                }
+                MetricKind::MeanVelocity => (outputs::mean_velocity(&self.particles, from, to), inflow_v),
+                MetricKind::BedPressure => {
+                    let v = outputs::bed_pressure(&self.particles, &self.water, self.g, self.bed, h, from, to);
+                    (v, self.reference_depth().map(|d| rho0 * self.g * d))
+                }
+                MetricKind::OutflowRate => {
+                    let rate = match outflow_mark {
+                        Some((t0, m0)) if self.time > t0 => (self.mass_out() - m0) / (self.time - t0),
+                        _ => 0.0,
+                    };
+                    let thickness = if D == 3 { self.probe().thickness } else { 1.0 };
+                    let reference = match (inflow_v, self.reference_depth()) {
+                        (Some(v), Some(d)) => Some(rho0 * v * d * thickness),
+                        _ => None,
+                    };
+                    (rate, reference)
+                }
+                MetricKind::BrinkDepth => {
+                    let s = spec.section.as_deref().and_then(last_section);
+                    (s.map_or(f64::NAN, |s| s.depth), yc.map(|y| 0.715 * y))
+                }
+                MetricKind::EndDepthRatio => {
+                    let s = spec.section.as_deref().and_then(last_section);
+                    let v = match (s, yc) {
+                        (Some(s), Some(y)) => s.depth / y,
+                        _ => f64::NAN,
+                    };
+                    (v, Some(0.715))
+                }
+                MetricKind::MassBalance => (self.mass_balance_error(), Some(0.0)),
+            };
+            out.push(Metric::new(&spec.name, value, spec.reference.or(default_ref)));
+        }
+        out
+    }
+
+    fn report(
+        &self,
+        wall: f64,
+        metrics: Vec<Metric>,
+        series: BTreeMap<String, Vec<[f64; 2]>>,
+        sections: Vec<SectionSample>,
+        energy: (f64, f64),
+        stopped_early: bool,
+    ) -> Report {
+        let mesh = &self.geo.mesh;
+        let ns = simplices_per_cell(D);
+        let present: Vec<usize> = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).collect();
+        let nodes = self.bounds.nodes.full_volume.iter().filter(|&&v| v > 0.0).count();
+        let s = &self.stats;
+        let c = self.water.wave_speed();
+        let mass_final = self.particles.total_mass();
+        Report {
+            case: self.scene.name.clone(),
+            dimension: D,
+            mesh: outputs::MeshReport { cell: mesh.h, elements: present.len() * ns, nodes },
+            ppe: self.scene.particles.per_element,
+            steps: self.steps,
+            dt: if self.steps > 0 { s.dt_sum / self.steps as f64 } else { self.initial_dt().0 },
+            dt_min: if self.steps > 0 { s.dt_min } else { 0.0 },
+            dt_max: s.dt_max,
+            dt_limit: format!("{:?}", self.limit).to_lowercase(),
+            end_time: self.time,
+            wall_seconds: wall,
+            threads: rayon::current_num_threads(),
+            particle_steps_per_second: if wall > 0.0 { s.particle_steps / wall } else { 0.0 },
+            particles: outputs::ParticleReport {
+                initial: self.particles_initial,
+                r#final: self.particles.len(),
+                max: s.particles_max,
+            },
+            mass: outputs::MassReport {
+                initial: self.mass_initial,
+                r#final: mass_final,
+                inflow: self.mass_in(),
+                outflow: self.mass_out(),
+                balance_error: self.mass_balance_error(),
+            },
+            stability: outputs::StabilityReport {
+                max_speed: s.max_speed,
+                min_density: s.min_density,
+                max_density: s.max_density,
+                wave_speed: c,
+                max_mach: s.max_speed / c,
+                energy_drift: if energy.0.abs() > 0.0 { (energy.1 - energy.0) / energy.0.abs() } else { 0.0 },
+                corner_projections: s.projected,
+            },
+            features: self.features.clone(),
+            metrics,
+            series,
+            sections,
+            snapped: self.geo.snapped.clone(),
+            stopped_early,
+        }
+    }
+}
+
+/// Seeds the scene's water bodies into the domain cells they cover.
+fn seed_water<const D: usize>(
+    scene: &Scene,
+    geo: &Geometry<D>,
+    water: &Water,
+    g: f64,
+    parts: &mut Particles<D>,
+) -> Result<(), SceneError> {
+    let mesh = &geo.mesh;
+    let ppe = scene.particles.per_element;
+    for (i, w) in scene.water.iter().enumerate() {
+        let (lo, hi) = to_box::<D>(&w.min, &w.max, geo.thickness);
+        let surface = w.surface.unwrap_or(hi[1]);
+        let v = w.velocity.as_ref().map_or(Vector::<D>::zeros(), |v| to_vector::<D>(v, 0.0));
+        let before = parts.len();
+        for c in 0..mesh.cell_count() {
+            if mesh.kind(c) != CellKind::Domain {
+                continue;
+            }
+            let cmin = mesh.cell_min(c);
+            let cmax = cmin.add_scalar(mesh.h);
+            let sub_lo = cmin.sup(&lo);
+            let sub_hi = cmax.inf(&hi);
+            if (0..D).any(|d| sub_hi[d] - sub_lo[d] <= 1e-12 * mesh.h) {
+                continue;
+            }
+            seed_cell(mesh, &sub_lo, &sub_hi, ppe, |x, vol| {
+                let p = match w.stress {
+                    InitialStress::Hydrostatic => (water.rho0 * g * (surface - x[1])).max(0.0),
+                    InitialStress::Zero => 0.0,
+                };
+                let rho = water.density_for(p);
+                parts.push(x, v, rho * vol, rho);
+            });
+        }
+        if parts.len() == before {
+            return Err(SceneError::Invalid {
+                field: format!("water[{i}].min"),
+                value: format!("{:?}", w.min),
+                allowed: "a box that overlaps the domain".into(),
+            });
+        }
+    }
+    Ok(())
+}

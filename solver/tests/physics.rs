@@ -1,0 +1,202 @@
+//! Physical checks of the solver core (issue 2): each can fail.
+
+use std::sync::atomic::AtomicBool;
+
+use mpflow_solver::{Scene, Silent, Simulation, SolverError};
+
+const G: f64 = 9.81;
+
+fn column(dimension: usize, cell: f64, stress: &str, end: f64) -> Scene {
+    Scene::from_toml_str(&format!(
+        r#"
+        name = "column"
+        dimension = {dimension}
+        [mesh]
+        cell = {cell}
+        boxes = [{{ min = [0.0, 0.0], max = [0.2, 0.12] }}]
+        [time]
+        end = {end}
+        [[water]]
+        min = [0.0, 0.0]
+        max = [0.2, 0.1]
+        stress = "{stress}"
+        [output]
+        series = ["bottom_pressure"]
+        "#
+    ))
+    .unwrap()
+}
+
+/// Runs to the end and returns the simulation for inspection.
+fn run_to_end<const D: usize>(scene: &Scene) -> (Simulation<D>, mpflow_solver::Report) {
+    let mut sim = Simulation::<D>::new(scene).unwrap();
+    let report = sim.run(&mut Silent, &AtomicBool::new(false)).unwrap();
+    (sim, report)
+}
+
+/// Worst relative pressure error over points deeper than a quarter of the
+/// column, and the largest speed.
+///
+/// With pressure smoothing on, pressure is constant over an element (P0, the
+/// finite element pressure of a linear simplex), so it is compared where it
+/// lives: each element's mean point pressure against ρ g (h − ȳ) at the mean
+/// height ȳ of its points. With pressure smoothing off every point keeps its
+/// own pressure and is compared at its own height.
+fn interior_pressure_error<const D: usize>(sim: &Simulation<D>, h: f64, per_element: bool) -> (f64, f64) {
+    let rho0 = sim.water().rho0;
+    let p = sim.particles();
+    let mut groups: std::collections::HashMap<usize, (f64, f64, f64)> = Default::default();
+    let mut vmax = 0.0f64;
+    for i in 0..p.len() {
+        vmax = vmax.max(p.v[i].norm());
+        let key = if per_element { sim.mesh().locate(&p.x[i]).unwrap().elem } else { i };
+        let g = groups.entry(key).or_default();
+        let v = p.volume(i);
+        g.0 += v;
+        g.1 += v * p.x[i][1];
+        g.2 += v * sim.pressure(i);
+    }
+    let mut worst = 0.0f64;
+    for (v, vy, vp) in groups.values() {
+        let y = vy / v;
+        if h - y < 0.25 * h {
+            continue;
+        }
+        let exact = rho0 * G * (h - y);
+        worst = worst.max((vp / v - exact).abs() / exact);
+    }
+    (worst, vmax)
+}
+
+#[test]
+fn hydrostatic_column_at_rest_2d() {
+    let scene = column(2, 0.01, "hydrostatic", 0.2);
+    let (sim, report) = run_to_end::<2>(&scene);
+    let (err, vmax) = interior_pressure_error(&sim, 0.1, true);
+    println!("2D: worst interior element pressure error {:.3} %, max speed {vmax:.2e} m/s", err * 100.0);
+    assert!(err < 0.01, "interior pressure off by {:.3} %", err * 100.0);
+    assert!(vmax < 1e-3, "speed {vmax}");
+    assert_mass_conserved(&report);
+    // Without pressure smoothing each point keeps the linear profile.
+    let (sim, report) = run_to_end::<2>(&scene.with_overrides(&["integration.pressure_smoothing=false"]).unwrap());
+    let (err, vmax) = interior_pressure_error(&sim, 0.1, false);
+    println!(
+        "2D, no pressure smoothing: worst interior point pressure error {:.3} %, max speed {vmax:.2e}",
+        err * 100.0
+    );
+    assert!(err < 0.01, "interior pressure off by {:.3} %", err * 100.0);
+    assert!(vmax < 1e-3, "speed {vmax}");
+    assert_mass_conserved(&report);
+}
+
+#[test]
+fn hydrostatic_column_at_rest_3d_matches_2d() {
+    let (sim2, r2) = run_to_end::<2>(&column(2, 0.01, "hydrostatic", 0.2));
+    let (sim3, r3) = run_to_end::<3>(&column(3, 0.01, "hydrostatic", 0.2));
+    let (err, vmax) = interior_pressure_error(&sim3, 0.1, true);
+    println!("3D: worst interior element pressure error {:.3} %, max speed {vmax:.2e} m/s", err * 100.0);
+    assert!(err < 0.01, "interior pressure off by {:.3} %", err * 100.0);
+    assert!(vmax < 1e-3);
+    assert_mass_conserved(&r3);
+    // Same bottom pressure in 3D (one element thick, slip front and back) as in 2D.
+    let p2 = r2.series["bottom_pressure"].last().unwrap()[1];
+    let p3 = r3.series["bottom_pressure"].last().unwrap()[1];
+    println!("bottom pressure 2D {p2:.3} Pa, 3D {p3:.3} Pa");
+    assert!((p3 - p2).abs() / p2 < 0.01);
+    let _ = sim2;
+}
+
+#[test]
+fn released_column_oscillates_about_hydrostatic() {
+    let scene = column(2, 0.01, "zero", 0.2);
+    let (_, report) = run_to_end::<2>(&scene);
+    let s = &report.series["bottom_pressure"];
+    let rgh = 1000.0 * G * 0.1;
+    // Linear acoustics: the bottom pressure first rises as ρ g c t.
+    let c = (2.0e7f64 / 1000.0).sqrt();
+    let t_peak = 2.0 * 0.1 / c;
+    let early: Vec<_> = s.iter().filter(|p| p[0] > 0.2 * t_peak && p[0] < 0.6 * t_peak).collect();
+    for p in &early {
+        let linear = 1000.0 * G * c * p[0];
+        assert!((p[1] - linear).abs() < 0.25 * linear, "t = {}: {} vs {}", p[0], p[1], linear);
+    }
+    let half: Vec<f64> = s.iter().filter(|p| p[0] >= 0.1).map(|p| p[1]).collect();
+    let mean = half.iter().sum::<f64>() / half.len() as f64;
+    let max = half.iter().cloned().fold(f64::MIN, f64::max);
+    println!("released: mean bottom pressure over last half {mean:.2} Pa vs {rgh:.2} (max {max:.1})");
+    assert!((mean - rgh).abs() / rgh < 0.02, "mean {mean} vs {rgh}");
+    assert!(max > 1.05 * rgh, "it does oscillate");
+}
+
+fn dam_break(dimension: usize, cell: f64, end: f64) -> Scene {
+    Scene::from_toml_str(&format!(
+        r#"
+        name = "dam-break"
+        dimension = {dimension}
+        [mesh]
+        cell = {cell}
+        boxes = [{{ min = [0.0, 0.0], max = [0.4, 0.13] }}]
+        [time]
+        end = {end}
+        [[water]]
+        min = [0.0, 0.0]
+        max = [0.05715, 0.1143]
+        [output]
+        series = ["front_x", "mass"]
+        series_interval = 0.001
+        "#
+    ))
+    .unwrap()
+}
+
+/// Point masses never change and no point is created or removed here: the
+/// total differs from the start only by the order of summation.
+fn assert_mass_conserved(r: &mpflow_solver::Report) {
+    assert_eq!(r.particles.r#final, r.particles.initial);
+    assert!((r.mass.r#final - r.mass.initial).abs() <= 1e-12 * r.mass.initial, "{:?}", r.mass);
+    assert!(r.mass.balance_error <= 1e-12);
+}
+
+fn front_at(report: &mpflow_solver::Report, t: f64) -> f64 {
+    let s = &report.series["front_x"];
+    let k = s.iter().position(|p| p[0] >= t).unwrap();
+    s[k][1]
+}
+
+#[test]
+fn dam_break_front_stays_behind_ritter_and_3d_matches_2d() {
+    let a: f64 = 0.05715;
+    let t_of = |big_t: f64| big_t / (2.0 * G / a).sqrt();
+    let end = t_of(2.0) + 0.002;
+    let (_, r2) = run_to_end::<2>(&dam_break(2, 0.005, end));
+    let (_, r3) = run_to_end::<3>(&dam_break(3, 0.005, end));
+    for r in [&r2, &r3] {
+        for p in &r.series["front_x"] {
+            let big_t = p[0] * (2.0 * G / a).sqrt();
+            assert!(p[1] <= a * (1.0 + 2.0 * big_t) + 1e-9, "front {} ahead of Ritter at T = {big_t}", p[1]);
+        }
+        let m = &r.series["mass"];
+        assert!(m.iter().all(|p| (p[1] - m[0][1]).abs() <= 1e-12 * m[0][1]), "mass conserved");
+        assert_mass_conserved(r);
+    }
+    let (z2, z3) = (front_at(&r2, t_of(2.0)) / a, front_at(&r3, t_of(2.0)) / a);
+    println!("front at T = 2: 2D Z = {z2:.3}, 3D Z = {z3:.3}");
+    assert!(z2 > 2.0, "the front moved ({z2})");
+    assert!((z3 - z2).abs() / z2 < 0.03);
+}
+
+#[test]
+fn courant_two_is_caught_as_unstable() {
+    // Released from zero stress, so every mode is excited.
+    let scene = column(2, 0.01, "zero", 0.05).with_overrides(&["time.courant=2.0"]).unwrap();
+    let err = Simulation::<2>::new(&scene).unwrap().run(&mut Silent, &AtomicBool::new(false)).unwrap_err();
+    println!("{err}");
+    assert!(matches!(err, SolverError::Unstable { .. }), "{err}");
+}
+
+#[test]
+fn cancel_flag_stops_the_run() {
+    let scene = column(2, 0.01, "hydrostatic", 0.2);
+    let err = Simulation::<2>::new(&scene).unwrap().run(&mut Silent, &AtomicBool::new(true)).unwrap_err();
+    assert!(matches!(err, SolverError::Cancelled { .. }));
+}

@@ -1,0 +1,32 @@
+//! Loading a case: a scene file or a shipped preset name, plus `KEY=VALUE` overrides.
+
+use std::path::Path;
+
+use anyhow::Context;
+use mpflow_solver::Scene;
+
+/// Shipped presets, by name, compiled into the binary.
+pub const PRESETS: [(&str, &str); 2] = [
+    ("hydrostatic-column", include_str!("../cases/hydrostatic-column.toml")),
+    ("dam-break", include_str!("../cases/dam-break.toml")),
+];
+
+/// TOML text of a preset.
+pub fn preset(name: &str) -> Option<&'static str> {
+    PRESETS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+}
+
+/// Reads a case from a file path, or from a preset when no such file exists,
+/// and applies the overrides.
+pub fn load(case: &str, overrides: &[String]) -> anyhow::Result<Scene> {
+    let text = if Path::new(case).exists() {
+        std::fs::read_to_string(case).with_context(|| format!("reading {case}"))?
+    } else if let Some(t) = preset(case) {
+        t.to_string()
+    } else {
+        let names: Vec<&str> = PRESETS.iter().map(|p| p.0).collect();
+        anyhow::bail!("no case file `{case}` and no preset of that name (presets: {})", names.join(", "));
+    };
+    let scene = Scene::from_toml_str(&text).with_context(|| format!("in case {case}"))?;
+    Ok(scene.with_overrides(overrides)?)
+}

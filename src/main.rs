@@ -1,0 +1,36 @@
+//! `mpflow`: run a case locally, serve the job API, or run a study.
+
+mod case;
+mod run;
+mod vtk;
+
+use clap::{Parser, Subcommand};
+
+/// Material Point Method solver for free-surface water flow with inflow and outflow boundaries.
+#[derive(Parser)]
+#[command(name = "mpflow", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a case to its end time and report.
+    Run(run::RunArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => run::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // One readable line with its causes, no backtrace.
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,93 @@
+//! End-to-end checks of `mpflow run`: the real binary on shipped cases.
+
+use std::process::Command;
+
+fn mpflow() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mpflow"))
+}
+
+fn case(name: &str) -> String {
+    format!("{}/cases/{name}.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn run_writes_a_report_with_the_documented_keys() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let out = dir.path().join("vtk");
+    let status = mpflow()
+        .args(["run", &case("dam-break"), "--quiet", "--threads", "1"])
+        .args(["--set", "time.end=0.02", "--set", "mesh.cell=0.005", "--set", "output.snapshot_times=[0.0, 0.02]"])
+        .arg("--report")
+        .arg(&report)
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    for key in [
+        "case",
+        "dimension",
+        "mesh",
+        "ppe",
+        "steps",
+        "dt",
+        "end_time",
+        "wall_seconds",
+        "threads",
+        "particle_steps_per_second",
+        "particles",
+        "mass",
+        "stability",
+        "features",
+        "metrics",
+        "series",
+    ] {
+        assert!(r.get(key).is_some(), "report lacks `{key}`");
+    }
+    for (obj, keys) in [
+        ("mesh", &["cell", "elements", "nodes"][..]),
+        ("particles", &["initial", "final", "max"][..]),
+        ("mass", &["initial", "final", "inflow", "outflow", "balance_error"][..]),
+        ("stability", &["max_speed", "min_density", "max_density"][..]),
+    ] {
+        for k in keys {
+            assert!(r[obj].get(*k).is_some(), "report.{obj} lacks `{k}`");
+        }
+    }
+    assert_eq!(r["case"], "dam-break");
+    assert_eq!(r["threads"], 1);
+    assert!((r["end_time"].as_f64().unwrap() - 0.02).abs() < 1e-9);
+    assert!(r["features"].as_array().unwrap().iter().any(|f| f == "mixed_integration"));
+    assert!(!r["features"].as_array().unwrap().iter().any(|f| f == "inflow"), "no inflow in a dam break");
+    assert!(r["series"]["front_x"].as_array().unwrap().len() > 3);
+    assert!(out.join("particles_0001.vtu").exists());
+    assert!(std::fs::read_to_string(out.join("particles.pvd")).unwrap().contains("particles_0001.vtu"));
+}
+
+#[test]
+fn bad_overrides_are_named_errors() {
+    for (set, expect) in [
+        ("material.viscosty=1", "viscosty"),
+        ("mesh.cell=0", "mesh.cell"),
+        ("particles.per_element=5", "particles.per_element"),
+        ("time.courant=abc", "courant"),
+        ("dimension=7", "dimension"),
+    ] {
+        let out = mpflow().args(["run", &case("hydrostatic-column"), "--quiet", "--set", set]).output().unwrap();
+        assert!(!out.status.success(), "{set} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(expect), "{set}: {err}");
+        assert!(!err.contains("panicked"), "{set}: {err}");
+    }
+}
+
+#[test]
+fn presets_run_by_name() {
+    let out = mpflow()
+        .args(["run", "hydrostatic-column", "--quiet", "--set", "time.end=0.002", "--set", "mesh.cell=0.01"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
