@@ -6,7 +6,9 @@ use anyhow::Context;
 use mpflow_solver::Scene;
 
 /// Shipped presets, by name, compiled into the binary.
-pub const PRESETS: [(&str, &str); 2] = [
+pub const PRESETS: [(&str, &str); 4] = [
+    ("free-overfall", include_str!("../cases/free-overfall.toml")),
+    ("uniform-channel", include_str!("../cases/uniform-channel.toml")),
     ("hydrostatic-column", include_str!("../cases/hydrostatic-column.toml")),
     ("dam-break", include_str!("../cases/dam-break.toml")),
 ];
