@@ -254,12 +254,18 @@ pub struct Outflow<const D: usize> {
     pub pressure: OutflowPressure,
     /// Current water level for the hydrostatic kinds (m).
     pub level: f64,
+    /// The scene's level: fixed for `hydrostatic`, the cap for `hydrostatic_following`.
+    target: f64,
+    /// Filtered water depth next to the outlet (m), for `hydrostatic_following`.
+    measured: f64,
+    /// True once the followed level has reached the target and holds it.
+    latched: bool,
     /// Time constant of the level filter (s).
     follow_time: f64,
     /// Outward unit normal of the domain at the opening.
     normal: Vector<D>,
-    /// Boundary faces: (domain cell, face nodes, area share per node).
-    faces: Vec<(usize, [usize; 1 << 3], usize)>,
+    /// Boundary faces: (domain cell, face nodes, node count, level probe cell).
+    faces: Vec<(usize, [usize; 1 << 3], usize, usize)>,
     /// Face area (m², or m in 2D).
     face_area: f64,
     /// Lowest y of the opening (the bed for the following level).
@@ -301,7 +307,12 @@ impl<const D: usize> Outflow<D> {
                 nodes[count] = mesh.node_index(n);
                 count += 1;
             }
-            faces.push((inner, nodes, count));
+            // The level is read one cell upstream of the outlet column, where
+            // points leaving through the opening do not thin the water out.
+            let mut up = ijk;
+            up[a] -= spec.face.sign() as i64;
+            let probe = mesh.cell_index(up).filter(|&c| mesh.kind(c) == CellKind::Domain).unwrap_or(inner);
+            faces.push((inner, nodes, count, probe));
         }
         let face_area = mesh.h.powi(D as i32 - 1);
         let mut extent = 1.0;
@@ -313,7 +324,14 @@ impl<const D: usize> Outflow<D> {
         let column_section = if a == 1 { 1.0 } else { mesh.h * extent };
         Outflow {
             pressure: spec.pressure,
-            level: spec.level.unwrap_or(layer.lo[1]),
+            level: if spec.pressure == OutflowPressure::HydrostaticFollowing {
+                layer.lo[1]
+            } else {
+                spec.level.unwrap_or(layer.lo[1])
+            },
+            target: spec.level.unwrap_or(f64::INFINITY),
+            measured: layer.lo[1],
+            latched: false,
             follow_time: spec.follow_time,
             normal,
             faces,
@@ -346,10 +364,16 @@ impl<const D: usize> Outflow<D> {
             return;
         }
         if self.pressure == OutflowPressure::HydrostaticFollowing {
-            let vol: f64 = self.faces.iter().map(|f| cell_volume(f.0)).sum();
+            let vol: f64 = self.faces.iter().map(|f| cell_volume(f.3)).sum();
             let depth = self.bed + vol / self.column_section;
             let k = (dt / self.follow_time).min(1.0);
-            self.level += k * (depth - self.level);
+            self.measured += k * (depth - self.measured);
+            // Follow the water until it is within 10 % of the target, then hold
+            // the target: the subcritical outlet depth is the boundary's to set.
+            if self.measured >= self.bed + 0.9 * (self.target - self.bed) {
+                self.latched = true;
+            }
+            self.level = if self.latched { self.target } else { self.measured.min(self.target) };
         }
         let share = self.face_area / (1usize << (D - 1)) as f64;
         for (face, &w) in self.faces.iter().zip(&wet) {

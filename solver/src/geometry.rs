@@ -240,9 +240,10 @@ fn mark_layer<const D: usize>(
     Ok(layer)
 }
 
-/// Absent cells that touch both an outflow cell and a domain cell (the corner
-/// where two outflow faces meet) join the outflow, so a point crossing the
-/// corner diagonally is removed rather than lost.
+/// Absent cells where two outflow faces meet (the corner cell sharing a face
+/// with at least two outflow cells) join the outflow, so a point crossing that
+/// corner diagonally is removed rather than lost. Where an outflow face meets a
+/// wall nothing is added: the wall's corner node keeps its fixity.
 fn fill_outflow_corners<const D: usize>(mesh: &mut GridMesh<D>) {
     let mut add = Vec::new();
     for c in 0..mesh.cell_count() {
@@ -250,15 +251,19 @@ fn fill_outflow_corners<const D: usize>(mesh: &mut GridMesh<D>) {
             continue;
         }
         let ijk = mesh.cell_coords(c);
-        let (mut outflow, mut domain) = (None, false);
-        let lo = ijk.map(|i| i - 1);
-        let hi = ijk.map(|i| i + 2);
-        for_each_cell(&lo, &hi, |n| match mesh.kind_at(n) {
-            CellKind::Outflow(i) => outflow = Some(i),
-            CellKind::Domain => domain = true,
-            _ => {}
-        });
-        if let (Some(i), true) = (outflow, domain) {
+        let mut outflow = None;
+        let mut count = 0;
+        for d in 0..D {
+            for step in [-1i64, 1] {
+                let mut n = ijk;
+                n[d] += step;
+                if let CellKind::Outflow(i) = mesh.kind_at(n) {
+                    outflow = Some(i);
+                    count += 1;
+                }
+            }
+        }
+        if let (Some(i), true) = (outflow, count >= 2) {
             add.push((c, i));
         }
     }
@@ -306,6 +311,12 @@ mod tests {
         assert_eq!(g.outflows[1].cells.len(), 15);
         let domain = (0..g.mesh.cell_count()).filter(|&c| g.mesh.kind(c) == CellKind::Domain).count();
         assert_eq!(domain, 60 * 21 + 15 * 28);
+        // The block's lower right corner joins the outflow; the foot of the drop
+        // face (outflow meets wall) does not.
+        let corner = g.mesh.cell_of(&Vector::<2>::new(0.755, -0.075)).unwrap();
+        assert!(matches!(g.mesh.kind(corner), CellKind::Outflow(_)));
+        let foot = g.mesh.cell_of(&Vector::<2>::new(0.595, -0.075)).unwrap();
+        assert_eq!(g.mesh.kind(foot), CellKind::Absent);
         // Cell 0.02 does not fit 0.75 and −0.07: those bounds snap and are listed.
         let g = Geometry::<2>::build(&overfall(0.02)).unwrap();
         assert!(g.snapped.iter().any(|(f, _, _)| f == "mesh.boxes[1].max[0]"));

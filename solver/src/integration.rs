@@ -4,9 +4,11 @@
 //! `Bᵀ σ` at the element's Gauss point or at its material points differs only
 //! in the weight and the stress used:
 //!
-//! * **filled** element (point volume ≥ `fill_threshold` × element volume):
-//!   one Gauss point with the element volume and the volume-averaged point
-//!   stress — the finite element integral of the continuum;
+//! * **filled** element (point volume ≥ `fill_threshold` × element volume,
+//!   or any water at all in an element next to an outflow opening, whose
+//!   missing volume has left through the boundary rather than being a free
+//!   surface): one Gauss point with the element volume and the
+//!   volume-averaged point stress — the finite element integral of the continuum;
 //! * **partly filled** element (the free surface): the points themselves,
 //!   `Σ σ_p V_p`, so an element that is half empty carries half the force.
 //!
@@ -15,6 +17,7 @@
 //! nodal velocities, which is the same for every point of the element.
 
 use nalgebra::SMatrix;
+use rayon::prelude::*;
 
 use crate::constitutive::Water;
 use crate::mesh::{simplices_per_cell, GridMesh, Vector};
@@ -33,15 +36,46 @@ pub struct IntegrationRule {
 }
 
 impl IntegrationRule {
-    /// Integration weight of an element holding point volume `v`.
+    /// Integration weight of element `e`.
     #[inline]
-    pub fn weight(&self, v: f64) -> f64 {
-        if self.mixed && v >= self.filled_volume {
+    pub fn weight(&self, elems: &Elements, e: usize) -> f64 {
+        if self.mixed && elems.filled[e] {
             self.element_volume
         } else {
-            v
+            elems.volume[e]
         }
     }
+}
+
+/// Marks the filled elements of this step. An element holding water is
+/// filled when its point volume reaches the rule's threshold, or when it is
+/// not at the free surface — every node's fill ratio (mapped point volume
+/// over the node's share of element volume) is at least `surface_fill` — or
+/// when it lies next to an outflow opening (`outlet`). The surface test is
+/// Anura3D's: only elements that hold free-surface points are integrated at
+/// the points, so the count of points an interior element happens to hold as
+/// the point lattice crosses the grid does not switch its integration.
+/// Filled elements are Gauss-integrated, smoothed, and hold no free-surface points.
+#[allow(clippy::too_many_arguments)]
+pub fn classify<const D: usize>(
+    mesh: &GridMesh<D>,
+    rule: &IntegrationRule,
+    outlet: &[bool],
+    node_volume: &[f64],
+    full_volume: &[f64],
+    surface_fill: f64,
+    elems: &mut Elements,
+) {
+    let volume = &elems.volume;
+    elems.filled.par_iter_mut().enumerate().with_min_len(4096).for_each(|(e, f)| {
+        let v = volume[e];
+        *f = v > 0.0
+            && (v >= rule.filled_volume
+                || outlet[e]
+                || mesh.element_nodes(e)[..=D]
+                    .iter()
+                    .all(|&n| full_volume[n] <= 0.0 || node_volume[n] >= surface_fill * full_volume[n]));
+    });
 }
 
 /// Velocity gradient `L = Σ v_k ⊗ ∇N_k` of element `e`.
@@ -72,7 +106,7 @@ pub fn internal_force<const D: usize>(
         if vol <= 0.0 {
             continue;
         }
-        let w = rule.weight(vol);
+        let w = rule.weight(elems, e);
         let p_mean = elems.pv[e] / vol;
         let mut sigma = SMatrix::<f64, D, D>::zeros();
         if viscous {
@@ -107,6 +141,7 @@ mod tests {
         for e in 0..n {
             elems.volume[e] = ve;
             elems.pv[e] = ve * 100.0;
+            elems.filled[e] = true;
         }
         let water = Water::new(&MaterialSpec::default());
         let rule = IntegrationRule { mixed: true, filled_volume: 0.9 * ve, element_volume: ve };

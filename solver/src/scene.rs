@@ -291,7 +291,11 @@ pub enum OutflowPressure {
     Zero,
     /// p = ρ0 |g| (level − y) with a fixed level.
     Hydrostatic,
-    /// Hydrostatic with the level following the water depth next to the outlet.
+    /// Hydrostatic with the level following the water depth one cell upstream of
+    /// the outlet (first-order filter with time constant `follow_time`) until
+    /// that depth is within 10 % of `level`, then `level`: while the channel
+    /// fills, the outlet pushes only as hard as the water that is there (no
+    /// spurious bed pressure, paper §4); afterwards it acts as `hydrostatic`.
     HydrostaticFollowing,
 }
 
@@ -308,7 +312,7 @@ pub struct OutflowSpec {
     /// Prescribed pressure.
     #[serde(default = "default_outflow_pressure")]
     pub pressure: OutflowPressure,
-    /// Water level for `hydrostatic` (m), and the start value for `hydrostatic_following`.
+    /// Water level for `hydrostatic` (m), and the cap for `hydrostatic_following`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub level: Option<f64>,
     /// Time constant of the level filter of `hydrostatic_following` (s).

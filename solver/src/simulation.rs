@@ -9,7 +9,7 @@ use crate::boundary::{seed_cell, Boundaries, NO_INFLOW};
 use crate::constitutive::Water;
 use crate::error::{SceneError, SolverError};
 use crate::geometry::{to_box, to_vector, Geometry};
-use crate::integration::{internal_force, IntegrationRule};
+use crate::integration::{classify, internal_force, IntegrationRule};
 use crate::mesh::{simplices_per_cell, CellKind, GridMesh, Vector};
 use crate::outputs::{self, Metric, MetricKind, Report, SectionProbe, SectionSample, SeriesKind};
 use crate::particles::{Particles, SortScratch};
@@ -97,6 +97,8 @@ pub struct Simulation<const D: usize> {
     gravity: Vector<D>,
     g: f64,
     rule: IntegrationRule,
+    /// Elements next to an outflow opening (see [`classify`]).
+    outlet: Vec<bool>,
     stepper: TimeStepper,
     bounds: Boundaries<D>,
     particles: Particles<D>,
@@ -196,6 +198,12 @@ impl<const D: usize> Simulation<D> {
             left = left.min(lo[0]);
             xmax = xmax.max(hi[0]);
         }
+        let mut outlet = vec![false; slots];
+        for layer in &geo.outflows {
+            for &c in &layer.inner {
+                outlet[c * ns..(c + 1) * ns].fill(true);
+            }
+        }
         let mass_initial = particles.total_mass();
         let n0 = particles.len();
         let mut sim = Simulation {
@@ -204,6 +212,7 @@ impl<const D: usize> Simulation<D> {
             gravity,
             g,
             rule,
+            outlet,
             stepper,
             bounds,
             particles,
@@ -317,6 +326,15 @@ impl<const D: usize> Simulation<D> {
 
         // 1. Map point mass, momentum and volume to the nodes; element sums.
         transfer::map_to_grid(mesh, &self.water, &self.particles, &mut self.acc, &mut self.grid, &mut self.elems);
+        classify(
+            mesh,
+            &self.rule,
+            &self.outlet,
+            &self.grid.volume,
+            &nodes.full_volume,
+            self.scene.material.free_surface_fill,
+            &mut self.elems,
+        );
 
         // Nodal velocity with the kinematic conditions (for the viscous rate).
         let inflow_v0: Vec<Vector<D>> = self.bounds.inflows.iter().map(|i| i.velocity(t0)).collect();
@@ -373,7 +391,6 @@ impl<const D: usize> Simulation<D> {
             &self.grid.accel,
             &self.elems,
             self.scene.integration.pressure_smoothing,
-            self.rule.filled_volume,
             dt,
             &mut self.acc,
             &mut self.grid.momentum,
@@ -396,7 +413,6 @@ impl<const D: usize> Simulation<D> {
             mesh,
             &self.grid.velocity,
             dt,
-            self.rule.filled_volume,
             self.scene.integration.strain_smoothing.then_some(self.scene.integration.smoothing_weight),
             &mut self.elems,
             &mut self.smoothing,
@@ -411,7 +427,6 @@ impl<const D: usize> Simulation<D> {
             node_volume: &self.grid.volume,
             full_volume: &nodes.full_volume,
             elems: &self.elems,
-            filled_volume: self.rule.filled_volume,
             free_surface_fill: self.scene.material.free_surface_fill,
             dt,
         };

@@ -36,7 +36,6 @@ pub fn strain_increments<const D: usize>(
     mesh: &GridMesh<D>,
     velocity: &[Vector<D>],
     dt: f64,
-    filled_volume: f64,
     smooth: Option<f64>,
     elems: &mut Elements,
     scratch: &mut SmoothingScratch,
@@ -52,7 +51,7 @@ pub fn strain_increments<const D: usize>(
     // equal; they are kept explicit for an unstructured mesh.
     let ve = mesh.element_volume();
     for e in 0..elems.volume.len() {
-        if elems.volume[e] < filled_volume {
+        if !elems.filled[e] {
             continue;
         }
         for &n in &mesh.element_nodes(e)[..=D] {
@@ -61,9 +60,9 @@ pub fn strain_increments<const D: usize>(
         }
     }
     let (sum, weight) = (&scratch.sum, &scratch.weight);
-    let volume = &elems.volume;
+    let filled = &elems.filled;
     elems.strain.par_iter_mut().enumerate().with_min_len(4096).for_each(|(e, s)| {
-        if volume[e] < filled_volume {
+        if !filled[e] {
             return;
         }
         let nodes = mesh.element_nodes(e);
@@ -90,18 +89,19 @@ mod tests {
         let ve = mesh.element_volume();
         let mut elems = Elements::new(n_el);
         elems.volume.fill(ve);
+        elems.filled.fill(true);
         // Uniform compression v = −0.01 x: Δε = −0.02 Δt everywhere, smoothing keeps it.
         let vel: Vec<Vector<2>> = (0..mesh.node_count()).map(|n| mesh.node_position(n) * -0.01).collect();
         let mut scratch = SmoothingScratch::new(mesh.node_count());
-        strain_increments(&mesh, &vel, 1.0, 0.9 * ve, Some(1.0), &mut elems, &mut scratch);
+        strain_increments(&mesh, &vel, 1.0, Some(1.0), &mut elems, &mut scratch);
         assert!(elems.strain.iter().all(|s| (s + 0.02).abs() < 1e-12));
         // A single moving node: the raw strain is concentrated, the smoothed one spread.
         let mut vel = vec![Vector::<2>::zeros(); mesh.node_count()];
         vel[mesh.node_index([3, 3])] = Vector::<2>::new(1.0, 0.0);
-        strain_increments(&mesh, &vel, 1.0, 0.9 * ve, None, &mut elems, &mut scratch);
+        strain_increments(&mesh, &vel, 1.0, None, &mut elems, &mut scratch);
         let raw_total: f64 = elems.strain.iter().sum();
         let raw_max = elems.strain.iter().fold(0.0f64, |a, b| a.max(b.abs()));
-        strain_increments(&mesh, &vel, 1.0, 0.9 * ve, Some(1.0), &mut elems, &mut scratch);
+        strain_increments(&mesh, &vel, 1.0, Some(1.0), &mut elems, &mut scratch);
         let smooth_total: f64 = elems.strain.iter().sum();
         let smooth_max = elems.strain.iter().fold(0.0f64, |a, b| a.max(b.abs()));
         assert!(smooth_max < raw_max);

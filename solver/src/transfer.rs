@@ -90,12 +90,20 @@ pub struct Elements {
     pub pv: Vec<f64>,
     /// Volumetric strain increment of the step (smoothed where smoothing applies).
     pub strain: Vec<f64>,
+    /// Whether the element counts as filled this step (see [`crate::integration::classify`]).
+    pub filled: Vec<bool>,
 }
 
 impl Elements {
     /// Zeroed sums for `n` element slots.
     pub fn new(n: usize) -> Self {
-        Elements { volume: vec![0.0; n], mass: vec![0.0; n], pv: vec![0.0; n], strain: vec![0.0; n] }
+        Elements {
+            volume: vec![0.0; n],
+            mass: vec![0.0; n],
+            pv: vec![0.0; n],
+            strain: vec![0.0; n],
+            filled: vec![false; n],
+        }
     }
 }
 
@@ -193,7 +201,6 @@ pub fn update_velocities<const D: usize>(
     accel: &[Vector<D>],
     elems: &Elements,
     smooth_pressure: bool,
-    filled_volume: f64,
     dt: f64,
     acc: &mut [Accum<D>],
     momentum: &mut [Vector<D>],
@@ -215,7 +222,7 @@ pub fn update_velocities<const D: usize>(
                     dv += accel[loc.nodes[j]] * loc.weights[j];
                 }
                 *v += dv * dt;
-                if smooth_pressure && elems.volume[loc.elem] >= filled_volume {
+                if smooth_pressure && elems.filled[loc.elem] {
                     *rho = elems.mass[loc.elem] / elems.volume[loc.elem];
                 }
                 let mv = *v * mass[p];
@@ -307,8 +314,6 @@ pub struct PositionInputs<'a, const D: usize> {
     pub full_volume: &'a [f64],
     /// Element sums of the step (volume and strain increment).
     pub elems: &'a Elements,
-    /// Volume above which an element counts as filled.
-    pub filled_volume: f64,
     /// Fill ratio under which a point of a partly filled element is on the free surface.
     pub free_surface_fill: f64,
     /// Time step.
@@ -351,7 +356,7 @@ pub fn update_positions<const D: usize>(
             let e = loc.elem;
             let mut r = inp.water.compress(*rho, inp.elems.strain[e]);
             let in_domain = matches!(mesh.kind(loc.cell), CellKind::Domain);
-            if in_domain && inp.elems.volume[e] < inp.filled_volume && fill < inp.free_surface_fill {
+            if in_domain && !inp.elems.filled[e] && fill < inp.free_surface_fill {
                 // Free surface: no pressure (keep an expansion, drop a compression).
                 r = r.min(inp.water.rho0);
             }
