@@ -1,6 +1,7 @@
 //! `mpflow`: run a case locally, serve the job API, or run a study.
 
 mod case;
+mod plots;
 mod run;
 mod vtk;
 

@@ -23,7 +23,8 @@ pub struct RunArgs {
     /// Write the JSON run report here.
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
-    /// Write snapshots (VTU + PVD) at the scene's snapshot times into this folder.
+    /// Write snapshots (VTU + PVD) at the scene's snapshot times and PNG plots
+    /// (free surface, section profiles) into this folder.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Worker threads (default: all cores).
@@ -112,6 +113,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     if let Some(v) = &observer.vtk {
         v.finish().context("writing the snapshot series")?;
+    }
+    if let Some(dir) = &args.out {
+        crate::plots::write_all(&report, dir)?;
     }
     if let Some(path) = &args.report {
         let json = serde_json::to_string_pretty(&report)?;

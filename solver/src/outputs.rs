@@ -94,11 +94,15 @@ pub enum MetricKind {
     EndDepthRatio,
     /// Relative mass-balance error; reference 0.
     MassBalance,
+    /// Momentum balance between a section `from` (default 3.5 y_c upstream) and
+    /// the brink section: (M_up − M_brink) / M_up with M = ∫ (p + ρ u²) dy;
+    /// reference 0 (a frictionless horizontal bed conserves it).
+    MomentumResidual,
 }
 
 impl MetricKind {
     /// Accepted names.
-    pub const NAMES: [&'static str; 9] = [
+    pub const NAMES: [&'static str; 10] = [
         "bottom_pressure",
         "front_x",
         "depth",
@@ -108,8 +112,9 @@ impl MetricKind {
         "brink_depth",
         "end_depth_ratio",
         "mass_balance",
+        "momentum_residual",
     ];
-    const ALL: [MetricKind; 9] = [
+    const ALL: [MetricKind; 10] = [
         MetricKind::BottomPressure,
         MetricKind::FrontX,
         MetricKind::Depth,
@@ -119,6 +124,7 @@ impl MetricKind {
         MetricKind::BrinkDepth,
         MetricKind::EndDepthRatio,
         MetricKind::MassBalance,
+        MetricKind::MomentumResidual,
     ];
     /// Parses a scene name.
     pub fn parse(name: &str) -> Option<Self> {
@@ -126,7 +132,7 @@ impl MetricKind {
     }
     /// True for metrics that read a named section.
     pub fn needs_section(self) -> bool {
-        matches!(self, MetricKind::BrinkDepth | MetricKind::EndDepthRatio)
+        matches!(self, MetricKind::BrinkDepth | MetricKind::EndDepthRatio | MetricKind::MomentumResidual)
     }
 }
 
@@ -141,13 +147,34 @@ pub struct Metric {
     pub reference: Option<f64>,
     /// |value − reference| / |reference|, when a non-zero reference exists.
     pub relative_error: Option<f64>,
+    /// Averaging window at the end of the run (s), for windowed metrics.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<f64>,
+    /// Samples averaged over the window.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples: Option<usize>,
+    /// Standard deviation of the samples.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread: Option<f64>,
+    /// Value at the end of the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last: Option<f64>,
 }
 
 impl Metric {
     /// A metric with its error computed.
     pub fn new(name: &str, value: f64, reference: Option<f64>) -> Self {
         let relative_error = reference.filter(|r| *r != 0.0).map(|r| ((value - r) / r).abs());
-        Metric { name: name.into(), value, reference, relative_error }
+        Metric {
+            name: name.into(),
+            value,
+            reference,
+            relative_error,
+            window: None,
+            samples: None,
+            spread: None,
+            last: None,
+        }
     }
 }
 
@@ -177,6 +204,24 @@ pub struct NonDimensional {
     pub points: Vec<[f64; 3]>,
 }
 
+/// Integrals over the depth of a section (per unit width).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SectionIntegrals {
+    /// ∫ u dy (m²/s).
+    pub discharge: f64,
+    /// ∫ p dy (N/m).
+    pub pressure_force: f64,
+    /// ∫ ρ u² dy (N/m).
+    pub momentum_flux: f64,
+}
+
+impl SectionIntegrals {
+    /// Total momentum function ∫ (p + ρ u²) dy.
+    pub fn momentum(&self) -> f64 {
+        self.pressure_force + self.momentum_flux
+    }
+}
+
 /// One sample of a section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SectionSample {
@@ -188,11 +233,14 @@ pub struct SectionSample {
     pub t: f64,
     /// Bed level (m).
     pub bed: f64,
-    /// Free-surface depth above the bed: point volume within half a cell of the
-    /// section divided by that window's width (and the z extent in 3D) (m).
+    /// Free-surface depth above the bed: water thickness through the section,
+    /// from the point volume under a one-cell tent (see [`SectionProbe::depth`]) (m).
     pub depth: f64,
     /// Highest point in the slab above the bed (m).
     pub top: f64,
+    /// Section integrals through x (tent-weighted like `depth`): discharge
+    /// ∫u dy (m²/s), pressure force ∫p dy (N/m) and momentum flux ∫ρu² dy (N/m).
+    pub integrals: SectionIntegrals,
     /// Points in the slab as [y − bed, p, vx, vy].
     pub points: Vec<[f64; 4]>,
     /// Averages over height bins.
@@ -246,6 +294,9 @@ pub struct Report {
     /// Section samples, when the scene asks for sections.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sections: Vec<SectionSample>,
+    /// Free-surface profile at the end, when asked: [x, highest water y] per half cell.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub surface: Vec<[f64; 2]>,
     /// Box bounds moved onto the grid: field, given, used.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub snapped: Vec<(String, f64, f64)>,
@@ -304,8 +355,9 @@ pub struct StabilityReport {
     pub wave_speed: f64,
     /// max_speed / c.
     pub max_mach: f64,
-    /// Relative change of total energy from start to end (kinetic + potential + elastic).
-    pub energy_drift: f64,
+    /// Relative change of total energy from start to end (kinetic + potential +
+    /// elastic); only for closed scenes (no inflow or outflow).
+    pub energy_drift: Option<f64>,
     /// Points put back onto a wall after cutting a re-entrant corner.
     pub corner_projections: u64,
 }
@@ -325,20 +377,49 @@ pub struct SectionProbe<'a, const D: usize> {
 }
 
 impl<const D: usize> SectionProbe<'_, D> {
-    /// Free-surface depth at `x` above `bed` by the volume rule.
-    pub fn depth(&self, x: f64, bed: f64) -> f64 {
-        let _ = bed;
-        let half = 0.5 * self.cell;
-        let lo = (x - half).max(self.x_range.0);
-        let hi = (x + half).min(self.x_range.1);
+    /// Water thickness in the vertical through `x`: the point volume weighted
+    /// by a tent of half-width one cell centred on `x`, divided by the tent's
+    /// area (one cell) and the z extent. The tent makes the value continuous in
+    /// the point positions (a box window jumps by a point's volume whenever a
+    /// point crosses its edge). Over a bed this is the free-surface depth.
+    pub fn depth(&self, x: f64) -> f64 {
+        let h = self.cell;
         let mut vol = 0.0;
-        for i in 0..self.parts.len() {
-            let px = self.parts.x[i][0];
-            if px >= lo && px < hi {
-                vol += self.parts.volume(i);
+        let mut weight_area = 0.0;
+        // The tent's area inside the domain (it is cut at the domain's ends).
+        let steps = 16;
+        for k in 0..steps {
+            let s = -h + (k as f64 + 0.5) * 2.0 * h / steps as f64;
+            if x + s >= self.x_range.0 && x + s <= self.x_range.1 {
+                weight_area += (1.0 - s.abs() / h) * 2.0 * h / steps as f64;
             }
         }
-        vol / ((hi - lo) * self.thickness)
+        for i in 0..self.parts.len() {
+            let w = 1.0 - (self.parts.x[i][0] - x).abs() / h;
+            if w > 0.0 {
+                vol += w * self.parts.volume(i);
+            }
+        }
+        vol / (weight_area * self.thickness)
+    }
+
+    /// Discharge, pressure force and momentum flux through the vertical at `x`,
+    /// each as a tent-weighted point-volume sum like [`SectionProbe::depth`].
+    pub fn integrals(&self, x: f64) -> SectionIntegrals {
+        let h = self.cell;
+        let (mut q, mut fp, mut fm) = (0.0, 0.0, 0.0);
+        for i in 0..self.parts.len() {
+            let w = 1.0 - (self.parts.x[i][0] - x).abs() / h;
+            if w > 0.0 {
+                let wv = w * self.parts.volume(i);
+                let u = self.parts.v[i][0];
+                q += wv * u;
+                fp += wv * self.water.pressure(self.parts.density[i]);
+                fm += wv * self.water.rho0 * u * u;
+            }
+        }
+        let norm = h * self.thickness;
+        SectionIntegrals { discharge: q / norm, pressure_force: fp / norm, momentum_flux: fm / norm }
     }
 
     /// Samples a section at `x`.
@@ -363,7 +444,7 @@ impl<const D: usize> SectionProbe<'_, D> {
             }
         }
         let top = points.iter().map(|p| p[0]).fold(0.0, f64::max);
-        let depth = self.depth(x, bed);
+        let depth = self.depth(x);
         let span = top.max(depth).max(1e-12);
         let mut acc = vec![(0usize, 0.0, 0.0, 0.0); bins];
         for p in &points {
@@ -396,8 +477,23 @@ impl<const D: usize> SectionProbe<'_, D> {
                 points: points.iter().map(|p| [p[0] / yc, p[1] / (gamma * yc), p[2].hypot(p[3]) / vc]).collect(),
             }
         });
-        SectionSample { name: name.into(), x, t, bed, depth, top, points, bins, nondimensional }
+        let integrals = self.integrals(x);
+        SectionSample { name: name.into(), x, t, bed, depth, top, integrals, points, bins, nondimensional }
     }
+}
+
+/// Highest point in each x-bin of width `bin` over `[lo, hi]`: the free surface
+/// seen from above, as [bin centre, y].
+pub fn surface_profile<const D: usize>(parts: &Particles<D>, lo: f64, hi: f64, bin: f64) -> Vec<[f64; 2]> {
+    let n = ((hi - lo) / bin).ceil().max(1.0) as usize;
+    let mut top = vec![f64::NEG_INFINITY; n];
+    for x in &parts.x {
+        let k = ((x[0] - lo) / bin).floor();
+        if k >= 0.0 && (k as usize) < n {
+            top[k as usize] = top[k as usize].max(x[1]);
+        }
+    }
+    top.iter().enumerate().filter(|(_, y)| y.is_finite()).map(|(k, &y)| [lo + (k as f64 + 0.5) * bin, y]).collect()
 }
 
 /// Largest x of points within one cell of `bed`.

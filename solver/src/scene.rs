@@ -355,6 +355,9 @@ pub struct OutputSpec {
     /// Sampling interval of the series (s); 0 samples every step.
     #[serde(default)]
     pub series_interval: f64,
+    /// Record the free-surface profile along x at the end of the run.
+    #[serde(default)]
+    pub surface_profile: bool,
     /// Characteristic depth y_c for non-dimensional profiles (m).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub critical_depth: Option<f64>,

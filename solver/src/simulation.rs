@@ -18,6 +18,9 @@ use crate::smoothing::{strain_increments, SmoothingScratch};
 use crate::timestep::{StepLimit, TimeStepper};
 use crate::transfer::{self, Accum, Elements, Grid, PositionInputs};
 
+/// Samples a windowed metric takes over its window.
+const METRIC_SAMPLES: usize = 21;
+
 /// Progress of a running simulation, as handed to an [`Observer`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Progress {
@@ -624,8 +627,16 @@ impl<const D: usize> Simulation<D> {
         let mut next_event = 0;
         let mut sections = Vec::new();
         let mut snapshots = 0usize;
-        let outflow_window = scene.metrics.iter().filter_map(|m| m.window).fold(0.2f64, f64::max);
+        let outflow_window = scene
+            .metrics
+            .iter()
+            .filter(|m| m.name == "outflow_rate")
+            .map(|m| m.window.unwrap_or(0.2))
+            .fold(0.0f64, f64::max);
         let mut outflow_mark: Option<(f64, f64)> = None;
+        // Windowed metrics are sampled at METRIC_SAMPLES times over their window.
+        let mut metric_samples: Vec<Vec<f64>> = vec![Vec::new(); scene.metrics.len()];
+        let mut metric_next: Vec<f64> = scene.metrics.iter().map(|m| end - m.window.unwrap_or(0.0)).collect();
         let energy0 = outputs::total_energy(&self.particles, &self.water, &self.gravity);
 
         let start = Instant::now();
@@ -658,6 +669,13 @@ impl<const D: usize> Simulation<D> {
             if outflow_mark.is_none() && self.time + eps >= end - outflow_window {
                 outflow_mark = Some((self.time, self.mass_out()));
             }
+            for k in 0..scene.metrics.len() {
+                if self.windowed(k) && self.time + eps >= metric_next[k] {
+                    metric_samples[k].push(self.metric_now(k, None).0);
+                    let w = scene.metrics[k].window.unwrap_or(0.0);
+                    metric_next[k] += w / (METRIC_SAMPLES - 1) as f64;
+                }
+            }
             if self.time >= end - eps {
                 break;
             }
@@ -679,7 +697,7 @@ impl<const D: usize> Simulation<D> {
         let wall = start.elapsed().as_secs_f64();
         observer.progress(&self.progress(wall));
         let energy1 = outputs::total_energy(&self.particles, &self.water, &self.gravity);
-        let metrics = self.metrics(&sections, outflow_mark);
+        let metrics = self.metrics(&metric_samples, outflow_mark);
         Ok(self.report(wall, metrics, series, sections, (energy0, energy1), stopped_early))
     }
 
@@ -709,75 +727,96 @@ impl<const D: usize> Simulation<D> {
         self.scene.water.first().map(|w| w.surface.unwrap_or(w.max[1]) - w.min[1])
     }
 
-    fn metrics(&self, sections: &[SectionSample], outflow_mark: Option<(f64, f64)>) -> Vec<Metric> {
+    /// Value of metric `k` of the scene now (rates excepted), and its default reference.
+    fn metric_now(&self, k: usize, outflow_mark: Option<(f64, f64)>) -> (f64, Option<f64>) {
+        let spec = &self.scene.metrics[k];
+        let Some(kind) = MetricKind::parse(&spec.name) else { return (f64::NAN, None) };
         let h = self.geo.mesh.h;
         let rho0 = self.water.rho0;
         let yc = self.scene.output.critical_depth;
         let (xlo, xhi) = self.x_range;
-        let mid = (xlo + 0.25 * (xhi - xlo), xlo + 0.75 * (xhi - xlo));
+        let from = spec.from.unwrap_or(xlo + 0.25 * (xhi - xlo));
+        let to = spec.to.unwrap_or(xlo + 0.75 * (xhi - xlo));
         let inflow_v = self.bounds.inflows.first().map(|i| i.hydrograph.at(self.time));
-        let mut out = Vec::new();
-        for spec in &self.scene.metrics {
-            let Some(kind) = MetricKind::parse(&spec.name) else { continue };
-            let from = spec.from.unwrap_or(mid.0);
-            let to = spec.to.unwrap_or(mid.1);
-            let last_section = |name: &str| sections.iter().rev().find(|s| s.name == name);
-            let (value, default_ref) = match kind {
-                MetricKind::BottomPressure => {
-                    let v = outputs::bed_pressure(
-                        &self.particles,
-                        &self.water,
-                        self.g,
-                        self.bed,
-                        h,
-                        spec.from.unwrap_or(f64::MIN),
-                        spec.to.unwrap_or(f64::MAX),
-                    );
-                    (v, self.reference_depth().map(|d| rho0 * self.g * d))
-                }
-                MetricKind::FrontX => (outputs::front_x(&self.particles, self.bed, h), None),
-                MetricKind::Depth => {
-                    let probe = self.probe();
-                    let n = ((to - from) / h).round().max(1.0) as usize;
-                    let mean =
-                        (0..=n).map(|k| probe.depth(from + (to - from) * k as f64 / n as f64, self.bed)).sum::<f64>()
-                            / (n + 1) as f64;
-                    (mean, self.reference_depth())
-                }
-                MetricKind::MeanVelocity => (outputs::mean_velocity(&self.particles, from, to), inflow_v),
-                MetricKind::BedPressure => {
-                    let v = outputs::bed_pressure(&self.particles, &self.water, self.g, self.bed, h, from, to);
-                    (v, self.reference_depth().map(|d| rho0 * self.g * d))
-                }
-                MetricKind::OutflowRate => {
-                    let rate = match outflow_mark {
-                        Some((t0, m0)) if self.time > t0 => (self.mass_out() - m0) / (self.time - t0),
-                        _ => 0.0,
-                    };
-                    let thickness = if D == 3 { self.probe().thickness } else { 1.0 };
-                    let reference = match (inflow_v, self.reference_depth()) {
-                        (Some(v), Some(d)) => Some(rho0 * v * d * thickness),
-                        _ => None,
-                    };
-                    (rate, reference)
-                }
-                MetricKind::BrinkDepth => {
-                    let s = spec.section.as_deref().and_then(last_section);
-                    (s.map_or(f64::NAN, |s| s.depth), yc.map(|y| 0.715 * y))
-                }
-                MetricKind::EndDepthRatio => {
-                    let s = spec.section.as_deref().and_then(last_section);
-                    let v = match (s, yc) {
-                        (Some(s), Some(y)) => s.depth / y,
-                        _ => f64::NAN,
-                    };
-                    (v, Some(0.715))
-                }
-                MetricKind::MassBalance => (self.mass_balance_error(), Some(0.0)),
-            };
-            out.push(Metric::new(&spec.name, value, spec.reference.or(default_ref)));
+        let section_depth = || {
+            let name = spec.section.as_deref().unwrap_or_default();
+            self.scene.sections.iter().find(|s| s.name == name).map_or(f64::NAN, |s| self.probe().depth(s.x))
+        };
+        match kind {
+            MetricKind::BottomPressure => {
+                let (lo, hi) = (spec.from.unwrap_or(f64::MIN), spec.to.unwrap_or(f64::MAX));
+                let v = outputs::bed_pressure(&self.particles, &self.water, self.g, self.bed, h, lo, hi);
+                (v, self.reference_depth().map(|d| rho0 * self.g * d))
+            }
+            MetricKind::FrontX => (outputs::front_x(&self.particles, self.bed, h), None),
+            MetricKind::Depth => {
+                let probe = self.probe();
+                let n = ((to - from) / h).round().max(1.0) as usize;
+                let sum: f64 = (0..=n).map(|i| probe.depth(from + (to - from) * i as f64 / n as f64)).sum();
+                (sum / (n + 1) as f64, self.reference_depth())
+            }
+            MetricKind::MeanVelocity => (outputs::mean_velocity(&self.particles, from, to), inflow_v),
+            MetricKind::BedPressure => {
+                let v = outputs::bed_pressure(&self.particles, &self.water, self.g, self.bed, h, from, to);
+                (v, self.reference_depth().map(|d| rho0 * self.g * d))
+            }
+            MetricKind::OutflowRate => {
+                let rate = match outflow_mark {
+                    Some((t0, m0)) if self.time > t0 => (self.mass_out() - m0) / (self.time - t0),
+                    _ => 0.0,
+                };
+                let thickness = if D == 3 { self.probe().thickness } else { 1.0 };
+                let reference = match (inflow_v, self.reference_depth()) {
+                    (Some(v), Some(d)) => Some(rho0 * v * d * thickness),
+                    _ => None,
+                };
+                (rate, reference)
+            }
+            MetricKind::BrinkDepth => (section_depth(), yc.map(|y| 0.715 * y)),
+            MetricKind::EndDepthRatio => (yc.map_or(f64::NAN, |y| section_depth() / y), Some(0.715)),
+            MetricKind::MassBalance => (self.mass_balance_error(), Some(0.0)),
+            MetricKind::MomentumResidual => {
+                let name = spec.section.as_deref().unwrap_or_default();
+                let Some(sec) = self.scene.sections.iter().find(|s| s.name == name) else { return (f64::NAN, None) };
+                let up = spec.from.unwrap_or(sec.x - 3.5 * yc.unwrap_or(0.0));
+                let probe = self.probe();
+                let m_up = probe.integrals(up).momentum();
+                let m_brink = probe.integrals(sec.x).momentum();
+                ((m_up - m_brink) / m_up, Some(0.0))
+            }
         }
-        out
+    }
+
+    /// True for metrics averaged over their window (all but rates and balances).
+    fn windowed(&self, k: usize) -> bool {
+        let spec = &self.scene.metrics[k];
+        spec.window.unwrap_or(0.0) > 0.0
+            && !matches!(MetricKind::parse(&spec.name), Some(MetricKind::OutflowRate | MetricKind::MassBalance) | None)
+    }
+
+    /// Final metrics: windowed ones are the mean of their samples.
+    fn metrics(&self, samples: &[Vec<f64>], outflow_mark: Option<(f64, f64)>) -> Vec<Metric> {
+        (0..self.scene.metrics.len())
+            .map(|k| {
+                let spec = &self.scene.metrics[k];
+                let (now, default_ref) = self.metric_now(k, outflow_mark);
+                let reference = spec.reference.or(default_ref);
+                let s = &samples[k];
+                if self.windowed(k) && !s.is_empty() {
+                    let n = s.len() as f64;
+                    let mean = s.iter().sum::<f64>() / n;
+                    let spread = (s.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+                    let mut m = Metric::new(&spec.name, mean, reference);
+                    m.window = spec.window;
+                    m.samples = Some(s.len());
+                    m.spread = Some(spread);
+                    m.last = Some(now);
+                    m
+                } else {
+                    Metric::new(&spec.name, now, reference)
+                }
+            })
+            .collect()
     }
 
     fn report(
@@ -828,13 +867,19 @@ impl<const D: usize> Simulation<D> {
                 max_density: s.max_density,
                 wave_speed: c,
                 max_mach: s.max_speed / c,
-                energy_drift: if energy.0.abs() > 0.0 { (energy.1 - energy.0) / energy.0.abs() } else { 0.0 },
+                energy_drift: (self.scene.inflow.is_empty() && self.scene.outflow.is_empty() && energy.0.abs() > 0.0)
+                    .then(|| (energy.1 - energy.0) / energy.0.abs()),
                 corner_projections: s.projected,
             },
             features: self.features.clone(),
             metrics,
             series,
             sections,
+            surface: if self.scene.output.surface_profile {
+                outputs::surface_profile(&self.particles, self.x_range.0, self.x_range.1, 0.5 * mesh.h)
+            } else {
+                Vec::new()
+            },
             snapped: self.geo.snapped.clone(),
             stopped_early,
         }

@@ -1,0 +1,142 @@
+//! Inflow and outflow boundaries, sections and the paper's two cases (issue 3).
+//!
+//! The default run has short, coarse variants with real assertions; the full
+//! validation runs are `#[ignore]`d (`cargo test --release -- --ignored`) and
+//! documented in docs/VALIDATION.md.
+
+use std::sync::atomic::AtomicBool;
+
+use mpflow_solver::{Report, Scene, Silent, Simulation};
+
+const G: f64 = 9.81;
+
+fn case(name: &str, overrides: &[&str]) -> Scene {
+    let path = format!("{}/../cases/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+    Scene::from_toml_str(&std::fs::read_to_string(path).unwrap()).unwrap().with_overrides(overrides).unwrap()
+}
+
+fn run(scene: &Scene) -> Report {
+    mpflow_solver::run(scene, &mut Silent, &AtomicBool::new(false)).unwrap()
+}
+
+fn metric(r: &Report, name: &str) -> (f64, f64) {
+    let m = r.metrics.iter().find(|m| m.name == name).unwrap_or_else(|| panic!("no metric {name}"));
+    (m.value, m.relative_error.unwrap_or(m.value.abs()))
+}
+
+#[test]
+fn uniform_channel_coarse_reaches_uniform_flow() {
+    let r = run(&case("uniform-channel", &["mesh.cell=0.01"]));
+    for (name, tol) in [("depth", 0.02), ("mean_velocity", 0.02), ("bed_pressure", 0.03), ("outflow_rate", 0.02)] {
+        let (v, e) = metric(&r, name);
+        println!("{name} = {v:.5} (error {:.2} %)", e * 100.0);
+        assert!(e < tol, "{name} = {v} off by {:.2} %", e * 100.0);
+    }
+    assert!(r.mass.balance_error < 1e-9, "mass balance {}", r.mass.balance_error);
+    assert!(r.mass.outflow > 0.5 * r.mass.inflow, "water leaves the channel");
+    assert!(r.features.iter().any(|f| f == "inflow") && r.features.iter().any(|f| f == "outflow_pressure"));
+}
+
+#[test]
+fn inflow_rate_is_exact_and_follows_a_hydrograph() {
+    // Steady: 1.0 m/s over 0.12 m for 0.3 s (the channel has not filled yet).
+    let r = run(&case("uniform-channel", &["mesh.cell=0.01", "time.end=0.3", "metrics=[]", "sections=[]"]));
+    let batch = 0.12 * 0.01 * 1000.0; // one cell column of the opening, kg per metre
+    let expected = 1000.0 * 1.0 * 0.12 * 0.3;
+    println!("inflow mass {:.4} kg/m, ρ v h t = {expected:.4}", r.mass.inflow);
+    assert!((r.mass.inflow - expected).abs() <= 1.001 * batch, "{} vs {expected}", r.mass.inflow);
+    // A hydrograph 0.5 → 1.5 m/s over 0.3 s: ∫v dt = 0.3 m of travel.
+    let r = run(&case(
+        "uniform-channel",
+        &[
+            "mesh.cell=0.01",
+            "time.end=0.3",
+            "metrics=[]",
+            "sections=[]",
+            "inflow.0.hydrograph=[[0.0, 0.5], [0.3, 1.5]]",
+        ],
+    ));
+    let expected = 1000.0 * 0.12 * 0.3;
+    println!("hydrograph inflow mass {:.4} kg/m, ρ h ∫v dt = {expected:.4}", r.mass.inflow);
+    assert!((r.mass.inflow - expected).abs() <= 1.001 * batch, "{} vs {expected}", r.mass.inflow);
+    assert!(r.mass.balance_error < 1e-9);
+}
+
+#[test]
+fn scene_without_inflow_has_no_inflow_feature() {
+    let r = run(&case("dam-break", &["mesh.cell=0.01", "time.end=0.01"]));
+    assert!(!r.features.iter().any(|f| f == "inflow" || f == "outflow" || f == "sections"), "{:?}", r.features);
+    assert!(r.sections.is_empty());
+}
+
+/// Checks of the brink section from the last A-A sample: zero pressure at the
+/// free surface, positive inside, speeds under the Bernoulli bound.
+fn check_brink(r: &Report) {
+    let yc = 0.15;
+    let gamma = 1000.0 * G;
+    let a = r.sections.iter().rev().find(|s| s.name == "A-A").expect("A-A sampled");
+    assert!(a.points.len() >= 5, "A-A slab holds {} points", a.points.len());
+    let top = a.top;
+    let near_surface: Vec<_> = a.points.iter().filter(|p| p[0] > top - 0.2 * yc).collect();
+    let inside: Vec<_> = a.points.iter().filter(|p| p[0] < top - 0.3 * yc).collect();
+    let p_surface = near_surface.iter().map(|p| p[1]).sum::<f64>() / near_surface.len() as f64;
+    let p_inside = inside.iter().map(|p| p[1]).sum::<f64>() / inside.len().max(1) as f64;
+    println!("A-A: p near surface {:.3} γy_c, inside {:.3} γy_c", p_surface / (gamma * yc), p_inside / (gamma * yc));
+    assert!(p_surface.abs() < 0.05 * gamma * yc, "surface pressure {p_surface}");
+    assert!(p_inside > 0.0, "interior pressure {p_inside}");
+    let vc = (G * yc).sqrt();
+    let mut worst: f64 = 0.0;
+    for p in &a.points {
+        let bound = (3.0 - 2.0 * (p[0] / yc).clamp(0.0, 1.5)).sqrt();
+        worst = worst.max(p[2].hypot(p[3]) / vc / bound);
+    }
+    println!("A-A: largest speed / Bernoulli bound = {worst:.3}");
+    assert!(worst < 1.05, "speed exceeds the bound by {:.1} %", (worst - 1.0) * 100.0);
+}
+
+#[test]
+fn free_overfall_coarse() {
+    let r = run(&case("free-overfall", &["mesh.cell=0.03"]));
+    let (yb, e) = metric(&r, "brink_depth");
+    let (res, _) = metric(&r, "momentum_residual");
+    println!("cell 0.03: brink depth {yb:.5} m (error {:.2} %), momentum residual {res:.4}", e * 100.0);
+    assert!(e < 0.04, "brink depth {yb} off by {:.2} %", e * 100.0);
+    assert!(r.mass.balance_error < 1e-9);
+    assert!(res.abs() < 0.15, "momentum residual {res}");
+    check_brink(&r);
+}
+
+#[test]
+#[ignore = "full validation run (about 1 min at 2 threads); see docs/VALIDATION.md"]
+fn free_overfall_cell_001_within_2_percent() {
+    let r = run(&case("free-overfall", &[]));
+    let (yb, e) = metric(&r, "brink_depth");
+    println!("cell 0.01: brink depth {yb:.5} m (error {:.2} %), wall {:.1} s", e * 100.0, r.wall_seconds);
+    assert!(e < 0.02, "brink depth {yb} off by {:.2} %", e * 100.0);
+    check_brink(&r);
+}
+
+#[test]
+#[ignore = "full validation run; see docs/VALIDATION.md"]
+fn free_overfall_3d_matches_2d_at_cell_002() {
+    let r2 = run(&case("free-overfall", &["mesh.cell=0.02"]));
+    let r3 = run(&case("free-overfall", &["mesh.cell=0.02", "dimension=3"]));
+    let (y2, _) = metric(&r2, "brink_depth");
+    let (y3, _) = metric(&r3, "brink_depth");
+    println!("cell 0.02: 2D {y2:.5} m, 3D {y3:.5} m ({:.2} %)", (y3 - y2).abs() / y2 * 100.0);
+    assert!((y3 - y2).abs() / y2 < 0.02);
+}
+
+#[test]
+fn section_profiles_are_sampled_when_asked() {
+    let scene = case("free-overfall", &["mesh.cell=0.03", "time.end=0.6", "metrics=[]"]);
+    let mut sim = Simulation::<2>::new(&scene).unwrap();
+    let r = sim.run(&mut Silent, &AtomicBool::new(false)).unwrap();
+    let names: Vec<_> = r.sections.iter().map(|s| (s.name.as_str(), s.t)).collect();
+    assert_eq!(names, vec![("A-A", 0.5), ("B-B", 0.5)]);
+    let a = &r.sections[0];
+    let nd = a.nondimensional.as_ref().expect("y_c given");
+    assert_eq!(nd.points.len(), a.points.len());
+    assert!((nd.depth - a.depth / 0.15).abs() < 1e-12);
+    assert_eq!(a.bins.iter().map(|b| b.count).sum::<usize>(), a.points.len());
+}
