@@ -3,6 +3,7 @@
 mod case;
 mod plots;
 mod run;
+mod study;
 mod vtk;
 
 use clap::{Parser, Subcommand};
@@ -19,12 +20,16 @@ struct Cli {
 enum Command {
     /// Run a case to its end time and report.
     Run(run::RunArgs),
+    /// Run a study: convergence (error against run time) or stability.
+    #[command(subcommand)]
+    Study(study::Study),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run::run(args),
+        Command::Study(s) => study::run(s),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

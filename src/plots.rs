@@ -9,10 +9,11 @@ use anyhow::Context;
 use mpflow_solver::{Report, SectionSample};
 use plotters::prelude::*;
 
-const FONT: &str = "sans-serif";
+/// Font family name the plots use.
+pub const FONT: &str = "sans-serif";
 
 /// Registers the embedded DejaVu font once (no system fontconfig needed).
-fn font() {
+pub fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // A failure here only loses the text of the plots.
@@ -22,7 +23,7 @@ fn font() {
 
 /// Writes the plots the report has data for; returns the files written.
 pub fn write_all(report: &Report, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    font();
+    register_font();
     let mut out = Vec::new();
     if !report.surface.is_empty() {
         let path = dir.join("surface_profile.png");
