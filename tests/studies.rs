@@ -40,7 +40,9 @@ fn stability_study_short_budgets() {
             assert_eq!(r["dt_limit"], "viscous", "the viscous bound sets Δt for 100 Pa·s");
         }
         if name.starts_with("K paper / 10") {
-            assert!(r["c_over_vmax"].as_f64().unwrap() > 0.0);
+            // c = 44.7 m/s against a brink jet near 4.5 m/s: flagged below 10.
+            let ratio = r["c_over_vmax"].as_f64().unwrap();
+            assert_eq!(r["compressibility_flag"].as_bool().unwrap(), ratio < 10.0);
         }
     }
     assert!(dir.path().join("stability.md").exists());

@@ -55,7 +55,11 @@ pub fn variants() -> Vec<Variant> {
             case: "dam-break",
             set: join(&dam, &["material.bulk_modulus=2.2e10", "time.max_steps=4000"]),
         },
-        Variant { name: "K paper / 10 (2e6 Pa)", case: "dam-break", set: join(&dam, &["material.bulk_modulus=2e6"]) },
+        v(
+            "K paper / 10 (2e6 Pa), free overfall",
+            "free-overfall",
+            &["mesh.cell=0.03", "time.end=1.0", "material.bulk_modulus=2e6"],
+        ),
         Variant { name: "Courant 0.5", case: "dam-break", set: join(&dam, &["time.courant=0.5"]) },
         Variant { name: "Courant 0.98", case: "dam-break", set: join(&dam, &["time.courant=0.98"]) },
         Variant { name: "Courant 1.2", case: "dam-break", set: join(&dam, &["time.courant=1.2"]) },
@@ -254,7 +258,7 @@ fn markdown(rows: &[Row]) -> String {
     );
     for r in rows {
         s += &format!(
-            "| {} | {} | {:.2e} | {} | {} | {:.4} | {:.3} | {:.0}{} | {:.2}–{:.2} | {:.1e} | {} | {} |\n",
+            "| {} | {} | {:.2e} | {} | {} | {:.4} | {:.3} | {:.1}{} | {:.2}–{:.2} | {:.1e} | {} | {} |\n",
             r.name,
             if r.stable { "yes" } else { "**no**" },
             r.dt,
@@ -262,8 +266,8 @@ fn markdown(rows: &[Row]) -> String {
             r.steps,
             r.time,
             r.max_speed,
-            r.c_over_vmax,
-            if r.compressibility_flag { " ⚠" } else { "" },
+            r.c_over_vmax.min(1e9),
+            if r.compressibility_flag { " ⚠ (c < 10 v)" } else { "" },
             r.min_density,
             r.max_density,
             r.mass_balance_error,
