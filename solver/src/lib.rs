@@ -26,6 +26,7 @@
 //! [`timestep`] (CFL), [`outputs`] (sections, series, metrics, report), and
 //! [`simulation`], whose `step` lists the stages in order.
 
+#![warn(missing_docs)]
 // Loops over `0..D` index several arrays at once; written as the maths reads.
 #![allow(clippy::needless_range_loop)]
 
