@@ -487,7 +487,9 @@ impl Default for StabilitySpec {
 }
 
 /// Largest number of grid cells a scene may ask for (keeps a typo from eating the machine).
-pub const MAX_CELLS: usize = 50_000_000;
+pub const MAX_CELLS: usize = 4_000_000;
+/// Largest number of material points a filled domain may hold.
+pub const MAX_POINTS: usize = 50_000_000;
 
 impl Scene {
     /// Parses a scene from TOML text and validates it.
@@ -604,6 +606,27 @@ impl Scene {
         let supported = crate::seeding::supported_counts(d);
         if !supported.contains(&ppe) {
             return Err(invalid("particles.per_element", ppe, &format!("one of {supported:?} in {d}D")));
+        }
+        let mut domain_cells = 0.0;
+        for b in &self.mesh.boxes {
+            let mut n = 1.0;
+            for k in 0..b.min.len() {
+                n *= ((b.max[k] - b.min[k]) / cell).round().max(1.0);
+            }
+            if d == 3 && b.min.len() == 2 {
+                n *= (self.thickness() / cell).round().max(1.0);
+            }
+            domain_cells += n;
+        }
+        let points = domain_cells * if d == 3 { 6.0 } else { 2.0 } * ppe as f64;
+        if points > MAX_POINTS as f64 {
+            return Err(invalid(
+                "mesh.cell",
+                cell,
+                &format!(
+                    "a cell and PPE giving at most {MAX_POINTS} points in a filled domain (this gives {points:.3e})"
+                ),
+            ));
         }
         finite("integration.fill_threshold", self.integration.fill_threshold, 0.0, 1.0, "0 to 1")?;
         finite("integration.smoothing_weight", self.integration.smoothing_weight, 0.0, 1.0, "0 to 1")?;
@@ -918,6 +941,7 @@ mod tests {
             ("material.bulk_modulus=nan", "material.bulk_modulus"),
             ("time.end=0", "time.end"),
             ("dimension=4", "dimension"),
+            ("mesh.cell=1e-5", "mesh.cell"),
         ] {
             let e = s.with_overrides(&[kv]).unwrap_err().to_string();
             assert!(e.contains(field), "{kv}: {e}");
