@@ -358,8 +358,7 @@ impl<const D: usize> Outflow<D> {
         if self.pressure == OutflowPressure::Zero {
             return;
         }
-        let wet: Vec<bool> = self.faces.iter().map(|f| cell_volume(f.0) > 0.0).collect();
-        self.active = wet.iter().any(|&w| w);
+        self.active = self.faces.iter().any(|f| cell_volume(f.0) > 0.0);
         if !self.active {
             return;
         }
@@ -376,8 +375,8 @@ impl<const D: usize> Outflow<D> {
             self.level = if self.latched { self.target } else { self.measured.min(self.target) };
         }
         let share = self.face_area / (1usize << (D - 1)) as f64;
-        for (face, &w) in self.faces.iter().zip(&wet) {
-            if !w {
+        for face in &self.faces {
+            if cell_volume(face.0) <= 0.0 {
                 continue;
             }
             for &n in &face.1[..face.2] {
