@@ -235,6 +235,8 @@ fn plot(rows: &[Row], path: &std::path::Path) -> anyhow::Result<()> {
     chart
         .configure_mesh()
         .x_desc("wall time (s)")
+        .x_labels(6)
+        .x_label_formatter(&|t| format!("{t:.0}"))
         .y_desc("relative error")
         .y_label_formatter(&|e| format!("{:.1} %", e * 100.0))
         .label_style((crate::plots::FONT, 14))
@@ -258,12 +260,14 @@ fn plot(rows: &[Row], path: &std::path::Path) -> anyhow::Result<()> {
                 .map(|p| Text::new(format!("{}", p.1), (p.2, p.3), (crate::plots::FONT, 12))),
         )?;
     }
-    for (cell, e) in PAPER {
-        let grey = RGBColor(120, 120, 120);
-        chart.draw_series(DashedLineSeries::new([(tmin * 0.7, e), (tmax * 1.5, e)], 6, 4, grey.stroke_width(1)))?;
+    let grey = RGBColor(120, 120, 120);
+    for (k, (cell, e)) in PAPER.iter().enumerate() {
+        chart.draw_series(DashedLineSeries::new([(tmin * 0.7, *e), (tmax * 1.5, *e)], 6, 4, grey.stroke_width(1)))?;
+        // The 0.01 and 0.005 m errors (1.90, 1.88 %) nearly coincide: label one above, one below.
+        let y = if k == 2 { e * 0.93 } else { e * 1.03 };
         chart.draw_series([Text::new(
             format!("paper, 8 PPE, cell {cell} m: {:.2} % (no run time given)", e * 100.0),
-            (tmin * 0.75, e * 1.03),
+            (tmin * 0.75, y),
             (crate::plots::FONT, 12),
         )])?;
     }
