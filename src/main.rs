@@ -1,10 +1,10 @@
 //! `mpflow`: run a case locally, serve the job API, or run a study.
 
-mod case;
 mod run;
 mod vtk;
 
 use clap::{Parser, Subcommand};
+use mpflow::case;
 
 /// Material Point Method solver for free-surface water flow with inflow and outflow boundaries.
 #[derive(Parser)]
@@ -18,12 +18,18 @@ struct Cli {
 enum Command {
     /// Run a case to its end time and report.
     Run(run::RunArgs),
+    /// Serve the gRPC job API: queue cases, run them, keep them in SQLite.
+    Serve(mpflow::server::config::ServeArgs),
+    /// Ask a running server's gRPC health service whether it serves (exit 0 if so).
+    Health(mpflow::server::health_probe::HealthArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run::run(args),
+        Command::Serve(args) => mpflow::server::run_blocking(args),
+        Command::Health(args) => mpflow::server::health_probe::run_blocking(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

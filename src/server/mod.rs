@@ -1,0 +1,254 @@
+//! `mpflow serve`: the gRPC job service around the solver.
+//!
+//! One concern per module, in the order a request meets them:
+//!
+//! | module | concern |
+//! |---|---|
+//! | [`config`] | flags and environment → [`Config`] |
+//! | [`auth`] | optional bearer token (an interceptor) |
+//! | [`service`] | the `mpflow.v1.Simulations` RPCs |
+//! | [`case_spec`], [`scene_message`] | a request's case → a checked, costed scene |
+//! | [`store`] | jobs in SQLite: durable state, atomic claims, restart recovery |
+//! | [`worker`] | the pool that claims jobs and runs the solver off the async runtime |
+//! | [`live`] | progress, profiles and cancel flags of running jobs |
+//! | [`convert`] | solver and store types → API messages |
+//! | [`status`] | errors → gRPC statuses |
+//! | [`shutdown`] | SIGINT / SIGTERM |
+//! | [`health_probe`] | `mpflow health`, the container's health check |
+//!
+//! [`serve`] wires them together: open the store and recover jobs a crash
+//! left RUNNING, start the workers, serve Simulations + health + reflection
+//! until the shutdown future resolves, then stop in order (refuse new work,
+//! cancel and re-queue running jobs, end watch streams, close the database).
+
+pub mod auth;
+pub mod case_spec;
+pub mod config;
+pub mod convert;
+pub mod health_probe;
+pub mod live;
+pub mod scene_message;
+pub mod service;
+pub mod shutdown;
+pub mod status;
+pub mod store;
+pub mod worker;
+
+use std::future::Future;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+
+use tokio::net::TcpListener;
+use tokio::sync::{watch, Notify};
+use tokio_stream::wrappers::TcpListenerStream;
+use tracing::{info, warn};
+
+pub use config::{Config, Limits, ServeArgs};
+
+/// The generated messages, client and server of `proto/mpflow/v1/simulations.proto`.
+#[allow(missing_docs, clippy::all, clippy::pedantic)]
+pub mod proto {
+    tonic::include_proto!("mpflow.v1");
+    /// Encoded descriptors of the API, for server reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/mpflow_descriptor.bin"));
+}
+
+/// Errors that stop the server from starting or running.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The data directory could not be created.
+    #[error("creating the data directory {path}: {source}")]
+    DataDir {
+        /// The directory.
+        path: std::path::PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The database could not be opened or migrated.
+    #[error(transparent)]
+    Store(#[from] store::StoreError),
+    /// The solver thread pool could not start.
+    #[error("starting the solver threads: {0}")]
+    Pool(#[from] rayon::ThreadPoolBuildError),
+    /// Reflection could not read the descriptors.
+    #[error("server reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    /// The transport failed.
+    #[error("gRPC transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+/// State shared by the service and the workers.
+pub struct Shared {
+    /// Settings.
+    pub config: Config,
+    /// The job database.
+    pub store: store::Store,
+    /// Live jobs.
+    pub hub: live::Hub,
+    /// Wakes an idle worker when a job is queued.
+    pub wake: Notify,
+    /// Wakes everyone waiting for any job to end.
+    pub job_done: Notify,
+    /// True once shutdown has begun.
+    pub shutdown: watch::Sender<bool>,
+    /// Threads the solver runs on.
+    pub pool: Arc<rayon::ThreadPool>,
+    throughput: Mutex<f64>,
+}
+
+impl Shared {
+    /// Particle-steps per second of recent runs (for run-time estimates).
+    pub fn throughput(&self) -> f64 {
+        *self.throughput.lock().unwrap_or_else(|p| p.into_inner())
+    }
+    /// Folds a finished run's throughput into the estimate.
+    pub fn record_throughput(&self, rate: f64) {
+        if rate.is_finite() && rate > 0.0 {
+            let mut t = self.throughput.lock().unwrap_or_else(|p| p.into_inner());
+            *t = 0.7 * *t + 0.3 * rate;
+        }
+    }
+}
+
+/// Runs the server on `listener` until `stop` resolves, then shuts down.
+pub async fn serve(
+    config: Config,
+    listener: TcpListener,
+    stop: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
+    let results = config.data_dir.join("results");
+    std::fs::create_dir_all(&results).map_err(|source| ServeError::DataDir { path: results.clone(), source })?;
+    if let Some(parent) = config.db_path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|source| ServeError::DataDir { path: parent.into(), source })?;
+    }
+    let store = store::Store::open(&config.db_path).await?;
+    let recovered = store.recover(config.max_attempts).await?;
+    if recovered.requeued + recovered.failed > 0 {
+        warn!(
+            requeued = recovered.requeued,
+            failed = recovered.failed,
+            max_attempts = config.max_attempts,
+            "jobs left RUNNING by an earlier server process"
+        );
+    }
+    let pool = Arc::new(solver_pool(config.threads, config.workers)?);
+    let (shutdown, _) = watch::channel(false);
+    let ctx = Arc::new(Shared {
+        store: store.clone(),
+        hub: live::Hub::default(),
+        wake: Notify::new(),
+        job_done: Notify::new(),
+        shutdown,
+        pool: pool.clone(),
+        throughput: Mutex::new(2.0e6),
+        config,
+    });
+    let addr = listener.local_addr().ok();
+    info!(
+        ?addr,
+        db = %ctx.config.db_path.display(),
+        workers = ctx.config.workers,
+        solver_threads = pool.current_num_threads(),
+        auth = ctx.config.token.is_some(),
+        "serving"
+    );
+
+    let mut workers = tokio::task::JoinSet::new();
+    for n in 0..ctx.config.workers {
+        workers.spawn(worker::worker(ctx.clone(), n));
+    }
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_service_status("mpflow.v1.Simulations", tonic_health::ServingStatus::Serving).await;
+    let reflection = || {
+        // Both reflection versions list every service, themselves included.
+        tonic_reflection::server::Builder::configure()
+            .include_reflection_service(false)
+            .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection().build_v1()?;
+    let reflection_v1alpha = reflection().build_v1alpha()?;
+    let api = proto::simulations_server::SimulationsServer::with_interceptor(
+        service::Simulations::new(ctx.clone()),
+        auth::BearerAuth::new(ctx.config.token.as_deref()),
+    );
+
+    // On the stop signal: refuse new work, stop the running jobs (they go back
+    // to the queue), end watch streams; the transport then drains and returns.
+    let stopper = {
+        let ctx = ctx.clone();
+        let health = health.clone();
+        tokio::spawn(async move {
+            stop.await;
+            info!("shutting down: stopping running jobs");
+            ctx.shutdown.send_replace(true);
+            health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+            health.set_service_status("mpflow.v1.Simulations", tonic_health::ServingStatus::NotServing).await;
+            for job in ctx.hub.running() {
+                job.cancel.store(true, Ordering::SeqCst);
+            }
+        })
+    };
+    let mut stopped = ctx.shutdown.subscribe();
+    let transport = tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(api)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move {
+            let _ = stopped.wait_for(|s| *s).await;
+        });
+    let grace = ctx.config.shutdown_grace;
+    let result = transport.await;
+    // The transport returns once shutdown began (or it failed: stop the jobs too).
+    ctx.shutdown.send_replace(true);
+    for job in ctx.hub.running() {
+        job.cancel.store(true, Ordering::SeqCst);
+    }
+    stopper.abort();
+    let drained = tokio::time::timeout(grace, async { while workers.join_next().await.is_some() {} }).await;
+    if drained.is_err() {
+        warn!(grace_seconds = grace.as_secs_f64(), "jobs did not stop in time; they are re-queued at the next start");
+    }
+    store.close().await;
+    info!("stopped");
+    Ok(result?)
+}
+
+/// The rayon pool the solver runs on: all cores unless `threads` is given,
+/// and never fewer threads than workers. Each running job occupies one pool
+/// thread for as long as it runs (`install` blocks it), so with fewer threads
+/// than workers a job would wait for another to finish before it could start.
+fn solver_pool(threads: Option<usize>, workers: usize) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
+    let n = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    rayon::ThreadPoolBuilder::new().thread_name(|i| format!("solver-{i}")).num_threads(n.max(workers)).build()
+}
+
+/// `mpflow serve`: sets up logging and the runtime, binds the listen address
+/// and serves until SIGINT or SIGTERM.
+pub fn run_blocking(args: ServeArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let filter = tracing_subscriber::EnvFilter::try_from_env("MPFLOW_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).try_init();
+    let config = Config::from(args);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("rpc")
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let result = runtime.block_on(async {
+        let listener =
+            TcpListener::bind(config.listen).await.with_context(|| format!("listening on {}", config.listen))?;
+        serve(config, listener, shutdown::signal()).await.context("serving")
+    });
+    // Blocking solver threads have seen their cancel flags; do not wait on them forever.
+    runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+    result
+}
