@@ -49,9 +49,13 @@ pub enum ProbeError {
 pub async fn probe(args: &HealthArgs) -> Result<(), ProbeError> {
     let call = async {
         let uri = format!("http://{}", args.addr);
-        let mut client = HealthClient::connect(uri)
+        let connect_error = |source| ProbeError::Connect { addr: args.addr.clone(), source };
+        let channel = tonic::transport::Endpoint::from_shared(uri)
+            .map_err(connect_error)?
+            .connect()
             .await
-            .map_err(|source| ProbeError::Connect { addr: args.addr.clone(), source })?;
+            .map_err(connect_error)?;
+        let mut client = HealthClient::new(channel);
         let status = client.check(HealthCheckRequest { service: args.service.clone() }).await?.into_inner().status();
         match status {
             ServingStatus::Serving => Ok(()),

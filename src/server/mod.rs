@@ -88,8 +88,6 @@ pub struct Shared {
     pub hub: live::Hub,
     /// Wakes an idle worker when a job is queued.
     pub wake: Notify,
-    /// Wakes everyone waiting for any job to end.
-    pub job_done: Notify,
     /// True once shutdown has begun.
     pub shutdown: watch::Sender<bool>,
     /// Threads the solver runs on.
@@ -138,7 +136,6 @@ pub async fn serve(
         store: store.clone(),
         hub: live::Hub::default(),
         wake: Notify::new(),
-        job_done: Notify::new(),
         shutdown,
         pool: pool.clone(),
         throughput: Mutex::new(2.0e6),

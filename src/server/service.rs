@@ -13,7 +13,7 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
-use tracing::info;
+use tracing::{info, Instrument as _};
 
 use super::convert;
 use super::proto as pb;
@@ -223,8 +223,6 @@ impl pb::simulations_server::Simulations for Simulations {
             .map_err(|e| Status::data_loss(format!("the stored result of job {id} is unreadable: {e}")))
     }
 }
-
-use tracing::Instrument as _;
 
 /// Feeds one WatchJob stream: the job now, then live events, then the final job.
 async fn watch(

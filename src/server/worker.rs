@@ -123,7 +123,6 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
         s.running = false;
         s.ended = true;
     });
-    ctx.job_done.notify_waiters();
 }
 
 async fn finish(ctx: &Shared, job: &JobRecord, live: &LiveJob, outcome: Outcome) {

@@ -1,0 +1,507 @@
+//! End-to-end checks of the gRPC job service: a real server on a loopback
+//! port with a temporary SQLite file, driven through the generated tonic
+//! client. The restart test runs the real `mpflow serve` binary and kills it.
+//!
+//! Cases are kept short (coarse meshes, short end times) so the whole file
+//! runs in well under two minutes on two busy cores.
+
+use std::net::SocketAddr;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use mpflow::server::proto::simulations_client::SimulationsClient;
+use mpflow::server::proto::{self as pb, job_event::Event, JobState};
+use mpflow::server::{serve, Config};
+use tokio::sync::oneshot;
+use tonic::transport::Channel;
+use tonic::Code;
+
+type Client = SimulationsClient<Channel>;
+
+/// A server running in this process on an ephemeral port.
+struct TestServer {
+    addr: SocketAddr,
+    stop: Option<oneshot::Sender<()>>,
+    task: tokio::task::JoinHandle<()>,
+    _dir: tempfile::TempDir,
+}
+
+impl TestServer {
+    async fn start(tweak: impl FnOnce(&mut Config)) -> TestServer {
+        let dir = tempfile::tempdir().unwrap();
+        let mut config = Config::new(dir.path().join("data"));
+        config.db_path = dir.path().join("jobs.db");
+        config.threads = Some(1);
+        config.poll_interval = Duration::from_millis(100);
+        config.progress_interval = Duration::from_millis(50);
+        tweak(&mut config);
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (stop, stopped) = oneshot::channel::<()>();
+        let task = tokio::spawn(async move {
+            serve(config, listener, async {
+                let _ = stopped.await;
+            })
+            .await
+            .expect("server runs");
+        });
+        TestServer { addr, stop: Some(stop), task, _dir: dir }
+    }
+
+    async fn client(&self) -> Client {
+        connect(self.addr).await
+    }
+
+    async fn stop(mut self) {
+        let _ = self.stop.take().unwrap().send(());
+        tokio::time::timeout(Duration::from_secs(10), &mut self.task).await.expect("server stops").unwrap();
+    }
+}
+
+async fn connect(addr: SocketAddr) -> Client {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        match SimulationsClient::connect(format!("http://{addr}")).await {
+            Ok(c) => return c,
+            Err(e) if Instant::now() > deadline => panic!("cannot connect to {addr}: {e}"),
+            Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+        }
+    }
+}
+
+fn preset(name: &str, overrides: &[&str]) -> pb::CaseSpec {
+    pb::CaseSpec {
+        source: Some(pb::case_spec::Source::Preset(name.into())),
+        overrides: overrides.iter().map(|s| s.to_string()).collect(),
+    }
+}
+
+fn submit(case: pb::CaseSpec) -> pb::SubmitCaseRequest {
+    pb::SubmitCaseRequest { case: Some(case), ..Default::default() }
+}
+
+/// The quick job: a hydrostatic column on a coarse mesh for 20 ms.
+fn quick() -> pb::CaseSpec {
+    preset("hydrostatic-column", &["mesh.cell=0.02", "time.end=0.02"])
+}
+
+/// A job with section profiles at t = 0.5 s; runs in about half a second.
+fn overfall_short() -> pb::CaseSpec {
+    preset("free-overfall", &["mesh.cell=0.03", "particles.per_element=4", "time.end=0.5"])
+}
+
+/// A job that runs for a minute or more unless stopped.
+fn long() -> pb::CaseSpec {
+    preset("free-overfall", &[])
+}
+
+async fn watch_all(c: &mut Client, id: &str) -> Vec<Event> {
+    let mut stream = c.watch_job(pb::WatchJobRequest { id: id.into() }).await.unwrap().into_inner();
+    let mut events = Vec::new();
+    let collect = async {
+        while let Some(ev) = stream.message().await.unwrap() {
+            assert_eq!(ev.job_id, id);
+            events.push(ev.event.expect("every event has a payload"));
+        }
+    };
+    tokio::time::timeout(Duration::from_secs(60), collect).await.expect("the job finishes");
+    events
+}
+
+/// Watches until the job reports progress (it is running).
+async fn wait_running(c: &mut Client, id: &str) {
+    let mut stream = c.watch_job(pb::WatchJobRequest { id: id.into() }).await.unwrap().into_inner();
+    let wait = async {
+        while let Some(ev) = stream.message().await.unwrap() {
+            if let Some(Event::Progress(_)) = ev.event {
+                return;
+            }
+        }
+        panic!("stream ended before any progress");
+    };
+    tokio::time::timeout(Duration::from_secs(30), wait).await.expect("the job starts");
+}
+
+async fn wait_final(c: &mut Client, id: &str, within: Duration) -> pb::Job {
+    let deadline = Instant::now() + within;
+    loop {
+        let j = c.get_job(pb::GetJobRequest { id: id.into() }).await.unwrap().into_inner();
+        let s = JobState::try_from(j.state).unwrap();
+        if matches!(s, JobState::Succeeded | JobState::Failed | JobState::Cancelled) {
+            return j;
+        }
+        assert!(Instant::now() < deadline, "job {id} still {s:?}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+fn state(j: &pb::Job) -> JobState {
+    JobState::try_from(j.state).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn submit_watch_and_fetch_the_result() {
+    let server = TestServer::start(|_| {}).await;
+    let mut c = server.client().await;
+
+    // A dry run creates no job.
+    let plan = c.validate_case(pb::ValidateCaseRequest { case: Some(overfall_short()) }).await.unwrap().into_inner();
+    assert_eq!(plan.case_name, "free-overfall");
+    assert!(plan.steps > 100 && plan.peak_particles >= plan.initial_particles && plan.memory_bytes > 0);
+    assert!(plan.estimated_seconds > 0.0 && plan.scene_toml.contains("cell = 0.03"));
+    let none = c.list_jobs(pb::ListJobsRequest::default()).await.unwrap().into_inner();
+    assert!(none.jobs.is_empty());
+
+    let job = c.submit_case(submit(overfall_short())).await.unwrap().into_inner();
+    assert_eq!(job.case_name, "free-overfall");
+    let events = watch_all(&mut c, &job.id).await;
+    assert!(matches!(events.first(), Some(Event::Job(_))), "the current state comes first");
+    let progress = events.iter().filter(|e| matches!(e, Event::Progress(_))).count();
+    let profiles: Vec<_> = events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Profile(p) => Some(p),
+            _ => None,
+        })
+        .collect();
+    assert!(progress >= 1, "progress events: {progress}");
+    assert!(!profiles.is_empty(), "at least one section profile");
+    assert!(profiles.iter().any(|p| p.name == "A-A" && (p.t - 0.5).abs() < 1e-9 && p.depth > 0.0));
+    match events.last() {
+        Some(Event::Finished(j)) => assert_eq!(state(j), JobState::Succeeded, "{}", j.error),
+        other => panic!("last event {other:?}"),
+    }
+
+    let r = c.get_result(pb::GetResultRequest { id: job.id.clone() }).await.unwrap().into_inner();
+    assert_eq!(r.case_name, "free-overfall");
+    let brink = r.metrics.iter().find(|m| m.name == "brink_depth").expect("brink depth metric");
+    assert!(brink.reference.is_some() && brink.relative_error.is_some());
+    assert!(!r.sections.is_empty() && r.steps > 0 && r.particle_steps_per_second > 0.0);
+    assert!(r.mass.unwrap().balance_error < 1e-9);
+    let report: serde_json::Value = serde_json::from_str(&r.report_json).unwrap();
+    assert_eq!(report["case"], "free-overfall");
+
+    // A late watcher gets the final state at once and the stream ends.
+    let late = watch_all(&mut c, &job.id).await;
+    assert_eq!(late.len(), 2, "{late:?}");
+    assert!(matches!(&late[1], Event::Finished(j) if state(j) == JobState::Succeeded));
+
+    // The same idempotency key returns the same job; a new one makes a new job.
+    let keyed = |key: &str| pb::SubmitCaseRequest { case: Some(quick()), idempotency_key: key.into(), priority: 1 };
+    let a = c.submit_case(keyed("k-1")).await.unwrap().into_inner();
+    let b = c.submit_case(keyed("k-1")).await.unwrap().into_inner();
+    let d = c.submit_case(keyed("k-2")).await.unwrap().into_inner();
+    assert_eq!(a.id, b.id);
+    assert_ne!(a.id, d.id);
+
+    // Unknown jobs, bad pages.
+    let e = c.get_job(pb::GetJobRequest { id: "999".into() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    let e = c.get_result(pb::GetResultRequest { id: "nope".into() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    let e = c.watch_job(pb::WatchJobRequest { id: "12345".into() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    let e = c.cancel_job(pb::CancelJobRequest { id: "12345".into() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    let e = c.list_jobs(pb::ListJobsRequest { page_size: 9999, ..Default::default() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+
+    // Paging and the state filter.
+    wait_final(&mut c, &d.id, Duration::from_secs(30)).await;
+    wait_final(&mut c, &a.id, Duration::from_secs(30)).await;
+    let p1 = c.list_jobs(pb::ListJobsRequest { page_size: 2, ..Default::default() }).await.unwrap().into_inner();
+    assert_eq!(p1.jobs.len(), 2);
+    assert!(!p1.next_page_token.is_empty());
+    let p2 = c
+        .list_jobs(pb::ListJobsRequest { page_size: 2, page_token: p1.next_page_token, ..Default::default() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(p2.jobs.len(), 1);
+    assert!(p2.next_page_token.is_empty());
+    let ok = c
+        .list_jobs(pb::ListJobsRequest { state: JobState::Succeeded as i32, ..Default::default() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(ok.jobs.len(), 3);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_running_and_queued_jobs() {
+    let server = TestServer::start(|_| {}).await;
+    let mut c = server.client().await;
+    let running = c.submit_case(submit(long())).await.unwrap().into_inner();
+    let queued = c.submit_case(submit(quick())).await.unwrap().into_inner();
+    wait_running(&mut c, &running.id).await;
+
+    // No result yet.
+    let e = c.get_result(pb::GetResultRequest { id: running.id.clone() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition);
+    assert!(e.message().contains("RUNNING"), "{}", e.message());
+
+    // One worker: the quick job waits behind the long one and is cancelled in the queue.
+    let q = c.cancel_job(pb::CancelJobRequest { id: queued.id.clone() }).await.unwrap().into_inner();
+    assert_eq!(state(&q), JobState::Cancelled);
+
+    let watcher = {
+        let mut c2 = server.client().await;
+        let id = running.id.clone();
+        tokio::spawn(async move { watch_all(&mut c2, &id).await })
+    };
+    let t0 = Instant::now();
+    let j = c.cancel_job(pb::CancelJobRequest { id: running.id.clone() }).await.unwrap().into_inner();
+    let j = if state(&j) == JobState::Cancelled {
+        j
+    } else {
+        wait_final(&mut c, &running.id, Duration::from_secs(10)).await
+    };
+    assert_eq!(state(&j), JobState::Cancelled, "{j:?}");
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    assert!(j.error.contains("cancelled"), "{}", j.error);
+    let events = watcher.await.unwrap();
+    assert!(matches!(events.last(), Some(Event::Finished(j)) if state(j) == JobState::Cancelled));
+
+    // Cancelling again is harmless; cancelling a finished job is refused.
+    let again = c.cancel_job(pb::CancelJobRequest { id: running.id.clone() }).await.unwrap().into_inner();
+    assert_eq!(state(&again), JobState::Cancelled);
+    let done = c.submit_case(submit(quick())).await.unwrap().into_inner();
+    let done = wait_final(&mut c, &done.id, Duration::from_secs(30)).await;
+    assert_eq!(state(&done), JobState::Succeeded, "{}", done.error);
+    let e = c.cancel_job(pb::CancelJobRequest { id: done.id.clone() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition);
+    let e = c.get_result(pb::GetResultRequest { id: running.id.clone() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition);
+    server.stop().await;
+}
+
+fn toml_case(text: &str) -> pb::CaseSpec {
+    pb::CaseSpec { source: Some(pb::case_spec::Source::SceneToml(text.into())), overrides: vec![] }
+}
+
+fn structured(cell: f64, end: Option<f64>) -> pb::CaseSpec {
+    let scene = pb::Scene {
+        name: "structured".into(),
+        mesh: Some(pb::MeshSpec {
+            cell,
+            boxes: vec![pb::BoxSpec { min: vec![0.0, 0.0], max: vec![0.2, 0.2] }],
+            thickness: None,
+        }),
+        time: end.map(|end| pb::TimeSpec { end, ..Default::default() }),
+        water: vec![pb::WaterSpec { min: vec![0.0, 0.0], max: vec![0.2, 0.1], ..Default::default() }],
+        ..Default::default()
+    };
+    pb::CaseSpec { source: Some(pb::case_spec::Source::Scene(scene)), overrides: vec![] }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_scenes_are_invalid_arguments() {
+    let server = TestServer::start(|c| c.limits.max_sim_time = 10.0).await;
+    let mut c = server.client().await;
+    let column = |o: &[&str]| preset("hydrostatic-column", o);
+    let overfall = |o: &[&str]| preset("free-overfall", o);
+    // (case, text the message must contain)
+    let cases: Vec<(Option<pb::CaseSpec>, &str)> = vec![
+        (None, "case"),
+        (Some(pb::CaseSpec::default()), "case"),
+        (Some(preset("no-such-case", &[])), "case.preset"),
+        (Some(column(&["mesh.cell=0"])), "mesh.cell"),
+        (Some(column(&["mesh.cell=-0.01"])), "mesh.cell"),
+        (Some(column(&["mesh.cell=nan"])), "mesh.cell"),
+        (Some(column(&["mesh.cell=1e-4"])), "mesh.cell"),
+        (Some(overfall(&["mesh.cell=0.0005"])), "mesh.cell"),
+        (Some(column(&["particles.per_element=0"])), "particles.per_element"),
+        (Some(column(&["particles.per_element=100000"])), "particles.per_element"),
+        (Some(column(&["time.end=0"])), "time.end"),
+        (Some(column(&["time.end=-1"])), "time.end"),
+        (Some(column(&["time.end=inf"])), "time.end"),
+        (Some(column(&["time.end=3600"])), "time.end"),
+        (Some(column(&["time.courant=50"])), "time.courant"),
+        (Some(column(&["material.density=0"])), "material.density"),
+        (Some(column(&["material.bulk_modulus=-5"])), "material.bulk_modulus"),
+        (Some(column(&["gravity=[0.0, nan]"])), "gravity"),
+        (Some(column(&["dimension=4"])), "dimension"),
+        (Some(column(&["mesh.size=3"])), "size"),
+        (Some(column(&["no_such_key=1"])), "no_such_key"),
+        (Some(column(&["mesh.cell"])), "KEY=VALUE"),
+        (Some(column(&["water.0.max=[-1.0, -1.0]"])), "water"),
+        (Some(overfall(&["inflow.0.min=[0.3, 0.0]", "inflow.0.max=[0.3, 0.15]"])), "inflow"),
+        (Some(overfall(&["inflow.0.face=sideways"])), "sideways"),
+        (Some(overfall(&["sections.0.x=5.0"])), "sections[0].x"),
+        (Some(overfall(&["metrics.0.name=beauty"])), "metrics[0].name"),
+        (Some(column(&["output.series=[\"nope\"]"])), "output.series"),
+        (Some(toml_case("this is not TOML at all")), "scene"),
+        (Some(toml_case("name = \"x\"\n[time]\nend = 0.1\n")), "mesh"),
+        (Some(toml_case("[mesh]\ncell = 0.02\nboxes = []\n[time]\nend = 0.1\n")), "mesh.boxes"),
+        (Some(structured(0.0, Some(0.01))), "mesh.cell"),
+        (Some(structured(0.02, None)), "time"),
+        (Some(structured(f64::NAN, Some(0.01))), "mesh.cell"),
+    ];
+    assert!(cases.len() >= 20);
+    for (i, (case, needle)) in cases.into_iter().enumerate() {
+        let e = c.submit_case(pb::SubmitCaseRequest { case: case.clone(), ..Default::default() }).await.unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument, "case {i}: {e:?}");
+        assert!(e.message().contains(needle), "case {i}: {:?} should name {needle:?}", e.message());
+        let e = c.validate_case(pb::ValidateCaseRequest { case }).await.unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument, "validate case {i}");
+        // Still serving.
+        c.list_jobs(pb::ListJobsRequest::default()).await.unwrap_or_else(|e| panic!("after case {i}: {e}"));
+    }
+    let none = c.list_jobs(pb::ListJobsRequest::default()).await.unwrap().into_inner();
+    assert!(none.jobs.is_empty(), "no job was created by a bad scene");
+    // And a good structured scene runs.
+    let ok = c.submit_case(submit(structured(0.02, Some(0.01)))).await.unwrap().into_inner();
+    let done = wait_final(&mut c, &ok.id, Duration::from_secs(30)).await;
+    assert_eq!(state(&done), JobState::Succeeded, "{}", done.error);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fifty_jobs_all_finish_and_the_queue_limit_holds() {
+    let server = TestServer::start(|c| {
+        c.workers = 2;
+        c.queue_limit = 60;
+    })
+    .await;
+    let c = server.client().await;
+    let t0 = Instant::now();
+    let mut submits = Vec::new();
+    for i in 0..50 {
+        let mut c = c.clone();
+        submits.push(tokio::spawn(async move {
+            let req = pb::SubmitCaseRequest { case: Some(quick()), priority: i % 3, ..Default::default() };
+            c.submit_case(req).await.unwrap().into_inner().id
+        }));
+    }
+    let mut ids = Vec::new();
+    for s in submits {
+        ids.push(s.await.unwrap());
+    }
+    let mut unique = ids.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), 50);
+    let mut c = c.clone();
+    for id in &ids {
+        let j = wait_final(&mut c, id, Duration::from_secs(90)).await;
+        assert_eq!(state(&j), JobState::Succeeded, "job {id}: {}", j.error);
+        assert_eq!(j.attempts, 1);
+    }
+    let elapsed = t0.elapsed();
+    let all = c
+        .list_jobs(pb::ListJobsRequest { state: JobState::Succeeded as i32, page_size: 500, ..Default::default() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(all.jobs.len(), 50, "no job lost");
+    for id in ids.iter().take(5) {
+        c.get_result(pb::GetResultRequest { id: id.clone() }).await.unwrap();
+    }
+    eprintln!("50 jobs submitted and finished in {:.2} s", elapsed.as_secs_f64());
+
+    // The queue limit: fill the queue behind a long job, then one more is refused.
+    let long_job = c.submit_case(submit(long())).await.unwrap().into_inner();
+    let long_job2 = c.submit_case(submit(long())).await.unwrap().into_inner();
+    wait_running(&mut c, &long_job.id).await;
+    wait_running(&mut c, &long_job2.id).await;
+    let mut queued = Vec::new();
+    for _ in 0..60 {
+        queued.push(c.submit_case(submit(quick())).await.unwrap().into_inner().id);
+    }
+    let e = c.submit_case(submit(quick())).await.unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted, "{e:?}");
+    for id in queued.iter().chain([&long_job.id, &long_job2.id]) {
+        c.cancel_job(pb::CancelJobRequest { id: id.clone() }).await.unwrap();
+    }
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn token_is_required_when_configured() {
+    let server = TestServer::start(|c| c.token = Some("s3cret".into())).await;
+    let mut c = server.client().await;
+    let e = c.list_jobs(pb::ListJobsRequest::default()).await.unwrap_err();
+    assert_eq!(e.code(), Code::Unauthenticated);
+    let mut req = tonic::Request::new(pb::ListJobsRequest::default());
+    req.metadata_mut().insert("authorization", "Bearer wrong".parse().unwrap());
+    assert_eq!(c.list_jobs(req).await.unwrap_err().code(), Code::Unauthenticated);
+    let mut req = tonic::Request::new(pb::ListJobsRequest::default());
+    req.metadata_mut().insert("authorization", "Bearer s3cret".parse().unwrap());
+    c.list_jobs(req).await.unwrap();
+    server.stop().await;
+}
+
+/// The real binary, as a child process.
+struct Child {
+    child: std::process::Child,
+    addr: SocketAddr,
+}
+
+fn free_port() -> SocketAddr {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    l.local_addr().unwrap()
+}
+
+fn spawn_server(data: &Path) -> Child {
+    let addr = free_port();
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(data.join("server.log")).unwrap();
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_mpflow"))
+        .args(["serve", "--listen", &addr.to_string(), "--threads", "1"])
+        .arg("--data-dir")
+        .arg(data)
+        .env("MPFLOW_LOG", "info")
+        .stdout(std::process::Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    Child { child, addr }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_survives_sigkill_and_sigterm_of_the_server() {
+    let dir = tempfile::tempdir().unwrap();
+    // Runs about two seconds on one thread.
+    let case = preset("free-overfall", &["mesh.cell=0.03", "particles.per_element=4", "time.end=2.0"]);
+
+    let mut first = spawn_server(dir.path());
+    let mut c = connect(first.addr).await;
+    let job = c.submit_case(submit(case)).await.unwrap().into_inner();
+    wait_running(&mut c, &job.id).await;
+    first.child.kill().unwrap(); // SIGKILL: no chance to clean up
+    first.child.wait().unwrap();
+
+    let mut second = spawn_server(dir.path());
+    let mut c = connect(second.addr).await;
+    let events = watch_all(&mut c, &job.id).await;
+    let last = match events.last() {
+        Some(Event::Finished(j)) => j.clone(),
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(state(&last), JobState::Succeeded, "{}", last.error);
+    assert_eq!(last.attempts, 2, "the crashed attempt counts");
+    let r = c.get_result(pb::GetResultRequest { id: job.id.clone() }).await.unwrap().into_inner();
+    assert!((r.end_time - 2.0).abs() < 1e-6);
+
+    // SIGTERM: the running job is stopped, re-queued without using an attempt,
+    // and the process exits within a few seconds.
+    let long_job = c.submit_case(submit(long())).await.unwrap().into_inner();
+    wait_running(&mut c, &long_job.id).await;
+    let t0 = Instant::now();
+    let status = std::process::Command::new("kill").args(["-TERM", &second.child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let code = second.child.wait().unwrap();
+    let took = t0.elapsed();
+    assert!(took < Duration::from_secs(5), "shutdown took {took:?}");
+    assert!(code.success(), "exit status {code:?}");
+
+    let mut third = spawn_server(dir.path());
+    let mut c = connect(third.addr).await;
+    let j = c.get_job(pb::GetJobRequest { id: long_job.id.clone() }).await.unwrap().into_inner();
+    assert!(matches!(state(&j), JobState::Queued | JobState::Running), "{j:?}");
+    assert!(j.attempts <= 1, "a graceful stop does not count: {}", j.attempts);
+    c.cancel_job(pb::CancelJobRequest { id: long_job.id.clone() }).await.unwrap();
+    third.child.kill().unwrap();
+    third.child.wait().unwrap();
+    eprintln!("SIGTERM to exit: {:.2} s", took.as_secs_f64());
+}
