@@ -276,6 +276,27 @@ async fn cancel_running_and_queued_jobs() {
     server.stop().await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unstable_run_fails_with_the_solvers_message() {
+    let server = TestServer::start(|_| {}).await;
+    let mut c = server.client().await;
+    // Released from zero stress at Courant 2: the solver stops it within steps.
+    let case =
+        preset("hydrostatic-column", &["mesh.cell=0.01", "time.end=0.05", "time.courant=2", "water.0.stress=zero"]);
+    let job = c.submit_case(submit(case)).await.unwrap().into_inner();
+    let events = watch_all(&mut c, &job.id).await;
+    let last = match events.last() {
+        Some(Event::Finished(j)) => j.clone(),
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(state(&last), JobState::Failed);
+    assert!(last.error.contains("unstable at step"), "{}", last.error);
+    let e = c.get_result(pb::GetResultRequest { id: job.id.clone() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition);
+    assert!(e.message().contains("FAILED") && e.message().contains("unstable"), "{}", e.message());
+    server.stop().await;
+}
+
 fn toml_case(text: &str) -> pb::CaseSpec {
     pb::CaseSpec { source: Some(pb::case_spec::Source::SceneToml(text.into())), overrides: vec![] }
 }
@@ -322,7 +343,7 @@ async fn malformed_scenes_are_invalid_arguments() {
         (Some(column(&["material.bulk_modulus=-5"])), "material.bulk_modulus"),
         (Some(column(&["gravity=[0.0, nan]"])), "gravity"),
         (Some(column(&["dimension=4"])), "dimension"),
-        (Some(column(&["mesh.size=3"])), "size"),
+        (Some(column(&["mesh.size=3"])), "mesh.size"),
         (Some(column(&["no_such_key=1"])), "no_such_key"),
         (Some(column(&["mesh.cell"])), "KEY=VALUE"),
         (Some(column(&["water.0.max=[-1.0, -1.0]"])), "water"),
@@ -494,6 +515,8 @@ async fn a_job_survives_sigkill_and_sigterm_of_the_server() {
     let took = t0.elapsed();
     assert!(took < Duration::from_secs(5), "shutdown took {took:?}");
     assert!(code.success(), "exit status {code:?}");
+    let log = std::fs::read_to_string(dir.path().join("server.log")).unwrap();
+    assert!(log.contains("stopped by shutdown; back in the queue"), "{log}");
 
     let mut third = spawn_server(dir.path());
     let mut c = connect(third.addr).await;

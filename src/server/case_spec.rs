@@ -92,9 +92,28 @@ pub fn parse(spec: Option<&pb::CaseSpec>, limits: &Limits) -> Result<(Scene, Str
         Source::SceneToml(text) => (text.clone(), "scene_toml".to_string()),
         Source::Scene(msg) => (super::scene_message::to_toml(msg), "scene".to_string()),
     };
-    let scene = Scene::from_toml_str(&text)?.with_overrides(&spec.overrides)?;
+    let scene =
+        Scene::from_toml_str(&text)?.with_overrides(&spec.overrides).map_err(|e| full_key(e, &spec.overrides))?;
     precheck(&scene, limits)?;
     Ok((scene, source))
+}
+
+/// The solver names an unknown override by its last part (`size` for
+/// `mesh.size=3`); name the whole key as the client wrote it.
+fn full_key(e: SceneError, overrides: &[String]) -> SceneError {
+    match e {
+        SceneError::Override { key, reason } => {
+            let keys = overrides.iter().map(|o| o.split_once('=').map_or(o.as_str(), |(k, _)| k).trim());
+            let full = keys
+                .clone()
+                .find(|k| *k == key)
+                .or_else(|| keys.clone().find(|k| k.ends_with(&format!(".{key}"))))
+                .unwrap_or(&key)
+                .to_string();
+            SceneError::Override { key: full, reason }
+        }
+        other => other,
+    }
 }
 
 /// Plans a parsed scene and holds the plan against the limits (step 3); may
@@ -220,5 +239,7 @@ mod tests {
         let e = parse(Some(&preset("free-overfall", &["mesh.cell=0.0002"])), &l).unwrap_err();
         assert_eq!(e.field(), Some("mesh.cell"), "{e}");
         assert_eq!(parse(None, &l).unwrap_err().field(), Some("case"));
+        let e = parse(Some(&preset("dam-break", &["mesh.size=3"])), &l).unwrap_err();
+        assert_eq!(e.field(), Some("mesh.size"), "{e}");
     }
 }
