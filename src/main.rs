@@ -1,12 +1,12 @@
 //! `mpflow`: run a case locally, serve the job API, or run a study.
 
-mod case;
 mod plots;
 mod run;
 mod study;
 mod vtk;
 
 use clap::{Parser, Subcommand};
+use mpflow::case;
 
 /// Material Point Method solver for free-surface water flow with inflow and outflow boundaries.
 #[derive(Parser)]
@@ -23,6 +23,10 @@ enum Command {
     /// Run a study: convergence (error against run time) or stability.
     #[command(subcommand)]
     Study(study::Study),
+    /// Serve the gRPC job API: queue cases, run them, keep them in SQLite.
+    Serve(mpflow::server::config::ServeArgs),
+    /// Ask a running server's gRPC health service whether it serves (exit 0 if so).
+    Health(mpflow::server::health_probe::HealthArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -30,6 +34,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Run(args) => run::run(args),
         Command::Study(s) => study::run(s),
+        Command::Serve(args) => mpflow::server::run_blocking(args),
+        Command::Health(args) => mpflow::server::health_probe::run_blocking(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -141,7 +141,8 @@ impl MetricKind {
 pub struct Metric {
     /// Metric name.
     pub name: String,
-    /// Measured value.
+    /// Measured value (NaN, written as JSON null, when it could not be measured).
+    #[serde(deserialize_with = "nan_if_null")]
     pub value: f64,
     /// Reference value, when one is defined.
     pub reference: Option<f64>,
@@ -159,6 +160,11 @@ pub struct Metric {
     /// Value at the end of the run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last: Option<f64>,
+}
+
+/// Reads a number that JSON stores as null when it was NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 impl Metric {
@@ -560,4 +566,18 @@ pub fn total_energy<const D: usize>(parts: &Particles<D>, water: &Water, gravity
             + parts.volume(i) * p * p / (2.0 * water.bulk);
     }
     e
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nan_metric_round_trips_through_json() {
+        let m = Metric::new("x", f64::NAN, Some(1.0));
+        let text = serde_json::to_string(&m).unwrap();
+        assert!(text.contains("\"value\":null"), "{text}");
+        let back: Metric = serde_json::from_str(&text).unwrap();
+        assert!(back.value.is_nan());
+    }
 }

@@ -671,7 +671,11 @@ impl<const D: usize> Simulation<D> {
             }
             for k in 0..scene.metrics.len() {
                 if self.windowed(k) && self.time + eps >= metric_next[k] {
-                    metric_samples[k].push(self.metric_now(k, None).0);
+                    // A quantity that cannot be measured yet (no water) is skipped.
+                    let v = self.metric_now(k, None).0;
+                    if v.is_finite() {
+                        metric_samples[k].push(v);
+                    }
                     let w = scene.metrics[k].window.unwrap_or(0.0);
                     metric_next[k] += w / (METRIC_SAMPLES - 1) as f64;
                 }
@@ -782,7 +786,8 @@ impl<const D: usize> Simulation<D> {
                 let probe = self.probe();
                 let m_up = probe.integrals(up).momentum();
                 let m_brink = probe.integrals(sec.x).momentum();
-                ((m_up - m_brink) / m_up, Some(0.0))
+                let residual = if m_up > 0.0 { (m_up - m_brink) / m_up } else { f64::NAN };
+                (residual, Some(0.0))
             }
         }
     }
