@@ -1,16 +1,165 @@
-//! `cargo bench`: particle-steps per second of the dam break, 2D and 3D, at 1
-//! and 2 threads. Each figure is the median of five runs of a fixed number of
-//! steps in one process. Whole runs take seconds, so plain timing with a
-//! median is enough; a statistics crate would add nothing here.
+//! `cargo bench --bench throughput`: particle-steps per second of one full
+//! step, and the share of the step each stage takes.
 //!
-//! `cargo bench -- --quick` runs one repetition of fewer steps (a smoke check).
+//! * **Box**: a water block filling a square (2D) or cube (3D) box, at rest
+//!   under gravity, at about 1e4, 1e5 and 1e6 points, on 1 and 2 threads.
+//!   The simulation is built once per row; after two warm-up steps each
+//!   repetition times a fixed number of steps, and the figure is the median
+//!   over the repetitions (wall-clock figures on a shared machine are noisy;
+//!   the median of several runs in one process is the robust one). A last
+//!   repetition runs with [`Simulation::time_stages`] on for the stage shares.
+//! * **Dam break**: the shipped case (about 8.4k points in 2D, 6.6k in 3D) as
+//!   whole runs of 400 steps, median of five, as the first benchmark did, so
+//!   figures stay comparable across versions.
+//!
+//! Resident memory per point is the growth of the process's resident set
+//! while the simulation is built, divided by the points (Linux only).
+//!
+//! `cargo bench --bench throughput -- --quick` is a smoke check (a few
+//! seconds): the small box only, one repetition of a few steps.
+//! `-- --no-dam-break` skips the dam break rows.
 
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use mpflow_solver::{Scene, Silent};
+use mpflow_solver::{Scene, Silent, Simulation, Stage};
 
-fn scene(dimension: usize, steps: u64) -> Scene {
+/// Edge of the box (m).
+const SIDE: f64 = 1.0;
+
+/// A water block filling a `SIDE` box split into `cells` cells per side.
+fn box_scene(dimension: usize, cells: usize) -> Scene {
+    let h = SIDE / cells as f64;
+    let text = format!(
+        r#"
+name = "box"
+dimension = {dimension}
+gravity = [0.0, -9.81]
+
+[mesh]
+cell = {h}
+thickness = {SIDE}
+boxes = [{{ min = [0.0, 0.0], max = [{SIDE}, {SIDE}] }}]
+
+[material]
+density = 1000.0
+viscosity = 1.0e-3
+bulk_modulus = 2.0e7
+
+[particles]
+per_element = 4
+
+[time]
+end = 1.0e6
+
+[[water]]
+min = [0.0, 0.0]
+max = [{SIDE}, {SIDE}]
+stress = "hydrostatic"
+"#
+    );
+    Scene::from_toml_str(&text).expect("box scene")
+}
+
+/// Cells per side for about `points` points: 8 points per square (2 triangles
+/// × 4), 24 per cube (6 tetrahedra × 4).
+fn cells_for(dimension: usize, points: f64) -> usize {
+    let per_cell = if dimension == 2 { 8.0 } else { 24.0 };
+    (points / per_cell).powf(1.0 / dimension as f64).round().max(2.0) as usize
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Resident set size of this process in bytes (0 where /proc is missing).
+fn resident_bytes() -> f64 {
+    std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| s.split_whitespace().nth(1).and_then(|p| p.parse::<f64>().ok()))
+        .map_or(0.0, |pages| pages * 4096.0)
+}
+
+/// One timed row of the box benchmark.
+struct Row {
+    points: usize,
+    steps: usize,
+    rate: f64,
+    bytes_per_point: f64,
+    shares: Vec<f64>,
+}
+
+fn run_box<const D: usize>(cells: usize, reps: usize, quick: bool) -> Row {
+    let before = resident_bytes();
+    let mut sim = Simulation::<D>::new(&box_scene(D, cells)).expect("box simulation");
+    let points = sim.particles().len();
+    let bytes_per_point = (resident_bytes() - before).max(0.0) / points as f64;
+    // About 0.3 s of work per repetition at 3 M particle-steps/s.
+    let steps = if quick { 5 } else { (1e6 / points as f64).clamp(3.0, 200.0) as usize };
+    let step = |sim: &mut Simulation<D>| sim.step(f64::INFINITY).expect("box step");
+    for _ in 0..2 {
+        step(&mut sim);
+    }
+    let mut rates = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        for _ in 0..steps {
+            step(&mut sim);
+        }
+        rates.push((points * steps) as f64 / t.elapsed().as_secs_f64());
+    }
+    sim.time_stages(true);
+    for _ in 0..steps {
+        step(&mut sim);
+    }
+    let times = sim.stage_times().expect("timing is on");
+    let shares = Stage::ALL.iter().map(|&s| times.share(s)).collect();
+    Row { points, steps, rate: median(rates), bytes_per_point, shares }
+}
+
+fn box_rows(quick: bool) {
+    let sizes: &[f64] = if quick { &[1e4] } else { &[1e4, 1e5, 1e6] };
+    let reps = if quick { 1 } else { 5 };
+    println!("water box at rest, one full step, median of {reps} repetitions");
+    print!("{:>4} {:>8} {:>8} {:>6} {:>9} {:>7} {:>7}", "dim", "points", "threads", "steps", "Mpst/s", "B/pt", "2t/1t");
+    for s in Stage::ALL {
+        print!(" {:>8}", &s.name()[..s.name().len().min(8)]);
+    }
+    println!();
+    for dimension in [2, 3] {
+        for &size in sizes {
+            let cells = cells_for(dimension, size);
+            let mut one_thread = 0.0;
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let row = pool.install(|| match dimension {
+                    2 => run_box::<2>(cells, reps, quick),
+                    _ => run_box::<3>(cells, reps, quick),
+                });
+                if threads == 1 {
+                    one_thread = row.rate;
+                }
+                print!(
+                    "{:>4} {:>8} {:>8} {:>6} {:>9.2} {:>7.0} {:>7.2}",
+                    dimension,
+                    row.points,
+                    threads,
+                    row.steps,
+                    row.rate / 1e6,
+                    row.bytes_per_point,
+                    row.rate / one_thread
+                );
+                for s in &row.shares {
+                    print!(" {:>7.1}%", 100.0 * s);
+                }
+                println!();
+            }
+        }
+    }
+}
+
+fn dam_break_scene(dimension: usize, steps: u64) -> Scene {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/dam-break.toml")).unwrap();
     Scene::from_toml_str(&text)
         .unwrap()
@@ -23,15 +172,14 @@ fn scene(dimension: usize, steps: u64) -> Scene {
         .unwrap()
 }
 
-fn main() {
-    let quick = std::env::args().any(|a| a == "--quick");
-    let (reps, steps) = if quick { (1, 50) } else { (5, 400) };
+fn dam_break_rows() {
+    let (reps, steps) = (5, 400);
     println!("dam break, {steps} steps per run, median of {reps} runs");
     println!("{:>4} {:>8} {:>8} {:>12} {:>14}", "dim", "threads", "points", "wall s", "Mpart-steps/s");
     for dimension in [2, 3] {
         for threads in [1, 2] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let scene = scene(dimension, steps);
+            let scene = dam_break_scene(dimension, steps);
             let mut rates = Vec::new();
             let mut walls = Vec::new();
             let mut points = 0;
@@ -42,16 +190,23 @@ fn main() {
                 rates.push(r.particle_steps_per_second);
                 points = r.particles.initial;
             }
-            rates.sort_by(f64::total_cmp);
-            walls.sort_by(f64::total_cmp);
             println!(
                 "{:>4} {:>8} {:>8} {:>12.3} {:>14.2}",
                 dimension,
                 threads,
                 points,
-                walls[reps / 2],
-                rates[reps / 2] / 1e6
+                median(walls),
+                median(rates) / 1e6
             );
         }
+    }
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let dam_break = !quick && !std::env::args().any(|a| a == "--no-dam-break");
+    box_rows(quick);
+    if dam_break {
+        dam_break_rows();
     }
 }

@@ -33,6 +33,7 @@ pub mod boundary;
 pub mod constitutive;
 pub mod error;
 pub mod geometry;
+pub mod grid;
 pub mod integration;
 pub mod mesh;
 pub mod outputs;
@@ -41,6 +42,7 @@ pub mod scene;
 pub mod seeding;
 pub mod simulation;
 pub mod smoothing;
+pub mod stages;
 pub mod timestep;
 pub mod transfer;
 
@@ -50,6 +52,7 @@ pub use error::{SceneError, SolverError};
 pub use outputs::{Metric, Report, SectionSample};
 pub use scene::Scene;
 pub use simulation::{Observer, Progress, Silent, Simulation, Snapshot};
+pub use stages::{Stage, StageTimes};
 
 /// Runs a scene to its end time in the dimension it asks for.
 ///

@@ -81,6 +81,24 @@ pub struct GridMesh<const D: usize> {
     node_stride: [usize; D],
     kinds: Vec<CellKind>,
     types: Vec<SimplexType<D>>,
+    /// Simplex type by the pattern of pairwise comparisons of the local
+    /// coordinates (see [`order_code`]); patterns no point can produce map to 0.
+    type_by_order: Vec<u8>,
+}
+
+/// Cell index `⌊r⌋` along one axis of `cells` cells, `None` outside
+/// (`r` in grid units; NaN is outside).
+///
+/// The range is checked first, so truncation equals the floor: on the x86-64
+/// baseline (no SSE4.1 `roundsd`) `f64::floor` is a libm call, and it was 7 %
+/// of a step.
+#[inline]
+fn grid_index(r: f64, cells: usize) -> Option<usize> {
+    if r >= 0.0 && r < cells as f64 {
+        Some(r as usize)
+    } else {
+        None
+    }
 }
 
 /// Number of simplices per cell, `D!`.
@@ -114,17 +132,34 @@ fn permutations<const D: usize>() -> Vec<[usize; D]> {
     out
 }
 
-/// Lexicographic rank of a permutation of `0..D` (matches [`permutations`]).
+/// Bit pattern of the pairwise comparisons `ξ[i] < ξ[j]`, `i < j`, one bit
+/// per pair. It names the axis order that a stable sort by decreasing `ξ`
+/// gives (ties keep the lower axis first), without sorting.
 #[inline]
-fn perm_rank<const D: usize>(p: &[usize; D]) -> usize {
-    let mut rank = 0;
-    let mut fact = 1;
-    for i in (0..D).rev() {
-        let smaller = (i + 1..D).filter(|&j| p[j] < p[i]).count();
-        rank += smaller * fact;
-        fact *= D - i;
+fn order_code<const D: usize>(xi: &[f64; D]) -> usize {
+    let mut code = 0;
+    let mut bit = 0;
+    for i in 0..D {
+        for j in i + 1..D {
+            code |= ((xi[i] < xi[j]) as usize) << bit;
+            bit += 1;
+        }
     }
-    rank
+    code
+}
+
+/// The comparison pattern [`order_code`] gives for points whose axis order is `perm`.
+fn order_code_of_perm<const D: usize>(perm: &[usize; D]) -> usize {
+    let pos = |a: usize| perm.iter().position(|&p| p == a).expect("a permutation");
+    let mut code = 0;
+    let mut bit = 0;
+    for i in 0..D {
+        for j in i + 1..D {
+            code |= ((pos(i) > pos(j)) as usize) << bit;
+            bit += 1;
+        }
+    }
+    code
 }
 
 impl<const D: usize> GridMesh<D> {
@@ -158,7 +193,11 @@ impl<const D: usize> GridMesh<D> {
                 grads[D][perm[D - 1]] = 1.0 / h;
                 SimplexType { perm, node_offsets, grads }
             })
-            .collect();
+            .collect::<Vec<SimplexType<D>>>();
+        let mut type_by_order = vec![0u8; 1 << (D * (D - 1) / 2)];
+        for (s, t) in types.iter().enumerate() {
+            type_by_order[order_code_of_perm(&t.perm)] = s as u8;
+        }
         GridMesh {
             origin,
             origin_index,
@@ -168,6 +207,7 @@ impl<const D: usize> GridMesh<D> {
             node_stride,
             kinds: vec![CellKind::Absent; cells.iter().product()],
             types,
+            type_by_order,
         }
     }
 
@@ -265,11 +305,12 @@ impl<const D: usize> GridMesh<D> {
     /// Cell containing `x` (by floor), without looking at its kind.
     #[inline]
     pub fn cell_of(&self, x: &Vector<D>) -> Option<usize> {
-        let mut ijk = [0i64; D];
+        let mut c = 0;
         for d in 0..D {
-            ijk[d] = ((x[d] - self.origin[d]) / self.h).floor() as i64;
+            let i = grid_index((x[d] - self.origin[d]) / self.h, self.cells[d])?;
+            c += i * self.cell_stride[d];
         }
-        self.cell_index(ijk)
+        Some(c)
     }
 
     /// Locates `x`: its cell, element, nodes and shape function values.
@@ -284,29 +325,15 @@ impl<const D: usize> GridMesh<D> {
         let mut xi = [0.0f64; D];
         for d in 0..D {
             let r = (x[d] - self.origin[d]) * inv_h;
-            let f = r.floor();
-            if !(f >= 0.0 && f < self.cells[d] as f64) {
-                return None;
-            }
-            let i = f as usize;
+            let i = grid_index(r, self.cells[d])?;
             c += i * self.cell_stride[d];
             base += i * self.node_stride[d];
-            xi[d] = r - f;
+            xi[d] = r - i as f64;
         }
-        // Sort the axes by decreasing local coordinate: that order names the simplex.
-        let mut perm = [0usize; D];
-        for (d, p) in perm.iter_mut().enumerate() {
-            *p = d;
-        }
-        for i in 1..D {
-            let mut j = i;
-            while j > 0 && xi[perm[j - 1]] < xi[perm[j]] {
-                perm.swap(j - 1, j);
-                j -= 1;
-            }
-        }
-        let stype = perm_rank(&perm);
+        // The order of the axes by decreasing local coordinate names the simplex.
+        let stype = self.type_by_order[order_code(&xi)] as usize;
         let t = &self.types[stype];
+        let perm = &t.perm;
         let mut weights = [0.0; MAX_NODES];
         weights[0] = 1.0 - xi[perm[0]];
         for k in 1..D {
@@ -355,6 +382,19 @@ impl<const D: usize> GridMesh<D> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Lexicographic rank of a permutation of `0..D` (the order of `permutations`).
+    #[inline]
+    fn perm_rank<const D: usize>(p: &[usize; D]) -> usize {
+        let mut rank = 0;
+        let mut fact = 1;
+        for i in (0..D).rev() {
+            let smaller = (i + 1..D).filter(|&j| p[j] < p[i]).count();
+            rank += smaller * fact;
+            fact *= D - i;
+        }
+        rank
+    }
 
     fn full<const D: usize>(n: usize) -> GridMesh<D> {
         let mut m = GridMesh::<D>::new(0.1, [0; D], [n; D]);
@@ -408,6 +448,40 @@ mod tests {
         check_partition::<3>();
         let m = full::<3>(2);
         assert!((m.min_altitude() - 0.1 / 2f64.sqrt()).abs() < 1e-12);
+    }
+
+    /// The simplex a stable insertion sort by decreasing local coordinate names
+    /// (the original rule), to check the comparison table against.
+    fn sorted_type<const D: usize>(xi: &[f64; D]) -> usize {
+        let mut perm = [0usize; D];
+        for (d, p) in perm.iter_mut().enumerate() {
+            *p = d;
+        }
+        for i in 1..D {
+            let mut j = i;
+            while j > 0 && xi[perm[j - 1]] < xi[perm[j]] {
+                perm.swap(j - 1, j);
+                j -= 1;
+            }
+        }
+        perm_rank(&perm)
+    }
+
+    fn check_order_table<const D: usize>() {
+        let m = full::<D>(1);
+        // Coordinates from a coarse set, so that ties are common.
+        let levels = [0.0, 0.25, 0.5, 0.75];
+        for code in 0..levels.len().pow(D as u32) {
+            let xi: [f64; D] = std::array::from_fn(|d| levels[(code / levels.len().pow(d as u32)) % levels.len()]);
+            let x = Vector::<D>::from_fn(|d, _| xi[d] * m.h);
+            assert_eq!(m.locate(&x).unwrap().stype, sorted_type(&xi), "{xi:?}");
+        }
+    }
+
+    #[test]
+    fn comparison_table_matches_sorting_with_ties() {
+        check_order_table::<2>();
+        check_order_table::<3>();
     }
 
     #[test]

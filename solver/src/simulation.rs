@@ -5,16 +5,18 @@ use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use crate::boundary::{seed_cell, Boundaries, NO_INFLOW};
+use crate::boundary::{seed_cell, Boundaries};
 use crate::constitutive::Water;
 use crate::error::{SceneError, SolverError};
 use crate::geometry::{to_box, to_vector, Geometry};
+use crate::grid;
 use crate::integration::{internal_force, IntegrationRule};
 use crate::mesh::{simplices_per_cell, CellKind, GridMesh, Vector};
 use crate::outputs::{self, Metric, MetricKind, Report, SectionProbe, SectionSample, SeriesKind};
 use crate::particles::{Particles, SortScratch};
 use crate::scene::{InitialStress, OutflowPressure, Scene};
 use crate::smoothing::{strain_increments, SmoothingScratch};
+use crate::stages::{Stage, StageClock, StageTimes};
 use crate::timestep::{StepLimit, TimeStepper};
 use crate::transfer::{self, Accum, Elements, Grid, PositionInputs};
 
@@ -119,6 +121,8 @@ pub struct Simulation<const D: usize> {
     bed: f64,
     left: f64,
     x_range: (f64, f64),
+    /// Wall time per stage, when switched on ([`Simulation::time_stages`]).
+    stage_times: Option<StageTimes>,
 }
 
 impl<const D: usize> Simulation<D> {
@@ -235,6 +239,7 @@ impl<const D: usize> Simulation<D> {
             bed,
             left,
             x_range: (left, xmax),
+            stage_times: None,
             geo,
         };
         sim.max_speed = sim.particles.v.iter().map(|v| v.norm()).fold(0.0, f64::max);
@@ -246,6 +251,14 @@ impl<const D: usize> Simulation<D> {
         Ok(sim)
     }
 
+    /// Switches per-stage wall-clock timing on (from zero) or off. Off by default.
+    pub fn time_stages(&mut self, on: bool) {
+        self.stage_times = on.then(StageTimes::default);
+    }
+    /// Wall time per stage since [`Simulation::time_stages`] switched it on.
+    pub fn stage_times(&self) -> Option<&StageTimes> {
+        self.stage_times.as_ref()
+    }
     /// The mesh.
     pub fn mesh(&self) -> &GridMesh<D> {
         &self.geo.mesh
@@ -314,29 +327,22 @@ impl<const D: usize> Simulation<D> {
         let (t0, t1) = (self.time, self.time + dt);
         let mesh = &self.geo.mesh;
         let nodes = &self.bounds.nodes;
+        let mut clock = StageClock::start(&self.stage_times);
 
         // 1. Map point mass, momentum and volume to the nodes; element sums.
         transfer::map_to_grid(mesh, &self.water, &self.particles, &mut self.acc, &mut self.grid, &mut self.elems);
 
+        clock.lap(&mut self.stage_times, Stage::Mapping);
+
         // Nodal velocity with the kinematic conditions (for the viscous rate).
-        let inflow_v0: Vec<Vector<D>> = self.bounds.inflows.iter().map(|i| i.velocity(t0)).collect();
-        let inflow_v1: Vec<Vector<D>> = self.bounds.inflows.iter().map(|i| i.velocity(t1)).collect();
-        {
-            let grid = &mut self.grid;
-            for n in 0..grid.mass.len() {
-                let m = grid.mass[n];
-                let mut v = if m > 0.0 { grid.momentum[n] / m } else { Vector::<D>::zeros() };
-                nodes.apply_walls(n, &mut v);
-                if nodes.inflow[n] != NO_INFLOW {
-                    v = inflow_v0[nodes.inflow[n] as usize];
-                }
-                grid.velocity[n] = v;
-            }
-        }
+        let inflows = &self.bounds.inflows;
+        grid::nodal_velocities(&mut self.grid, nodes, |i| inflows[i].velocity(t0));
+        clock.lap(&mut self.stage_times, Stage::Boundaries);
 
         // 2. Internal force (mixed integration) and boundary tractions.
         self.grid.force.fill(Vector::<D>::zeros());
         internal_force(mesh, &self.water, &self.rule, &self.elems, &self.grid.velocity, &mut self.grid.force);
+        clock.lap(&mut self.stage_times, Stage::InternalForce);
         let ns = simplices_per_cell(D);
         for out in &mut self.bounds.outflows {
             let ev = &self.elems.volume;
@@ -351,19 +357,10 @@ impl<const D: usize> Simulation<D> {
         }
 
         // 3. Nodal acceleration a = F/M + g; walls; inflow nodes follow the inflow history.
-        {
-            let grid = &mut self.grid;
-            for n in 0..grid.mass.len() {
-                let m = grid.mass[n];
-                let mut a = if m > 0.0 { grid.force[n] / m + self.gravity } else { Vector::<D>::zeros() };
-                nodes.apply_walls(n, &mut a);
-                if nodes.inflow[n] != NO_INFLOW {
-                    let i = nodes.inflow[n] as usize;
-                    a = (inflow_v1[i] - inflow_v0[i]) / dt;
-                }
-                grid.accel[n] = a;
-            }
-        }
+        let inflows = &self.bounds.inflows;
+        let inflow_a = |i: usize| (inflows[i].velocity(t1) - inflows[i].velocity(t0)) / dt;
+        grid::nodal_accelerations(&mut self.grid, nodes, &self.gravity, inflow_a);
+        clock.lap(&mut self.stage_times, Stage::Boundaries);
 
         // 4. Point velocities v += Δt Σ N a (with pressure smoothing), and the
         //    updated momentum mapped back to the nodes.
@@ -378,18 +375,10 @@ impl<const D: usize> Simulation<D> {
             &mut self.acc,
             &mut self.grid.momentum,
         );
-        {
-            let grid = &mut self.grid;
-            for n in 0..grid.mass.len() {
-                let m = grid.mass[n];
-                let mut v = if m > 0.0 { grid.momentum[n] / m } else { Vector::<D>::zeros() };
-                nodes.apply_walls(n, &mut v);
-                if nodes.inflow[n] != NO_INFLOW {
-                    v = inflow_v1[nodes.inflow[n] as usize];
-                }
-                grid.velocity[n] = v;
-            }
-        }
+        clock.lap(&mut self.stage_times, Stage::VelocityUpdate);
+        let inflows = &self.bounds.inflows;
+        grid::nodal_velocities(&mut self.grid, nodes, |i| inflows[i].velocity(t1));
+        clock.lap(&mut self.stage_times, Stage::Boundaries);
 
         // 6. Volumetric strain increment Δε = B Δu per element, smoothed.
         strain_increments(
@@ -401,6 +390,7 @@ impl<const D: usize> Simulation<D> {
             &mut self.elems,
             &mut self.smoothing,
         );
+        clock.lap(&mut self.stage_times, Stage::Smoothing);
 
         // 5, 7, 8. Positions x += Δt Σ N v; density ρ /= (1 + Δε_vol) and with it
         //          the pressure; free-surface and cavitation rules.
@@ -416,6 +406,7 @@ impl<const D: usize> Simulation<D> {
             dt,
         };
         let st = transfer::update_positions(&inputs, &mut self.particles, &mut self.flags);
+        clock.lap(&mut self.stage_times, Stage::PositionUpdate);
 
         // Stability monitor: stop before reporting garbage.
         self.time = t1;
@@ -456,6 +447,7 @@ impl<const D: usize> Simulation<D> {
         s.particles_max = s.particles_max.max(self.particles.len());
         s.particle_steps += before as f64;
         s.projected += st.projected as u64;
+        clock.finish(&mut self.stage_times, Stage::Other);
         Ok(())
     }
 

@@ -22,15 +22,64 @@ use crate::constitutive::Water;
 use crate::mesh::{CellKind, GridMesh, Location, Vector};
 use crate::particles::Particles;
 
-/// One thread's scatter targets.
-#[derive(Debug, Clone, Default)]
+/// A half-open index range `lo..hi` of a buffer that has been written; it
+/// grows to cover every write, so a buffer that is zero outside its span can be
+/// cleared and summed over the span alone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Span {
+    /// First index written.
+    pub lo: usize,
+    /// One past the last index written.
+    pub hi: usize,
+}
+
+impl Span {
+    /// Nothing written.
+    pub const EMPTY: Span = Span { lo: usize::MAX, hi: 0 };
+
+    /// All of `0..n`.
+    pub fn full(n: usize) -> Self {
+        Span { lo: 0, hi: n }
+    }
+    /// Grows the span to cover `lo..=hi`.
+    #[inline]
+    pub fn cover(&mut self, lo: usize, hi: usize) {
+        self.lo = self.lo.min(lo);
+        self.hi = self.hi.max(hi + 1);
+    }
+    /// The smallest span covering both.
+    pub fn union(self, other: Span) -> Span {
+        Span { lo: self.lo.min(other.lo), hi: self.hi.max(other.hi) }
+    }
+    /// The indices, empty for an empty span.
+    pub fn range(self) -> std::ops::Range<usize> {
+        if self.lo < self.hi {
+            self.lo..self.hi
+        } else {
+            0..0
+        }
+    }
+}
+
+/// One thread's scatter targets. Every buffer is zero outside the span
+/// recorded for it, so clearing and summing cost the part of the grid the
+/// thread's points touch, not the whole grid.
+#[derive(Debug, Clone)]
 pub struct Accum<const D: usize> {
     mass: Vec<f64>,
     momentum: Vec<Vector<D>>,
     volume: Vec<f64>,
+    /// Nodes written in `mass`, `momentum`, `volume`.
+    nodes: Span,
     e_volume: Vec<f64>,
     e_mass: Vec<f64>,
     e_pv: Vec<f64>,
+    /// Element slots written in `e_volume`, `e_mass`, `e_pv`.
+    elems: Span,
+    /// Internal force scatter target ([`crate::integration::internal_force`]).
+    pub(crate) force: Vec<Vector<D>>,
+    /// Nodes written in `force`.
+    pub(crate) force_nodes: Span,
 }
 
 impl<const D: usize> Accum<D> {
@@ -40,11 +89,90 @@ impl<const D: usize> Accum<D> {
             mass: vec![0.0; nodes],
             momentum: vec![Vector::<D>::zeros(); nodes],
             volume: vec![0.0; nodes],
+            nodes: Span::EMPTY,
             e_volume: vec![0.0; elements],
             e_mass: vec![0.0; elements],
             e_pv: vec![0.0; elements],
+            elems: Span::EMPTY,
+            force: vec![Vector::<D>::zeros(); nodes],
+            force_nodes: Span::EMPTY,
         }
     }
+
+    /// Zeroes the mapping buffers where they were written.
+    fn clear_mapping(&mut self) {
+        let (n, e) = (self.nodes.range(), self.elems.range());
+        self.mass[n.clone()].fill(0.0);
+        self.momentum[n.clone()].fill(Vector::<D>::zeros());
+        self.volume[n].fill(0.0);
+        self.e_volume[e.clone()].fill(0.0);
+        self.e_mass[e.clone()].fill(0.0);
+        self.e_pv[e].fill(0.0);
+        self.nodes = Span::EMPTY;
+        self.elems = Span::EMPTY;
+    }
+}
+
+/// Writes `Σ_t field(acc[t])` into `out` over `span`, which covers every
+/// buffer's written span (each buffer is zero outside its own), and zeroes
+/// what `out` held from `before` outside `span`. The sum runs in buffer order,
+/// as a plain loop over the buffers would.
+fn reduce<T, const D: usize>(
+    out: &mut [T],
+    before: Span,
+    span: Span,
+    acc: &[Accum<D>],
+    zero: T,
+    field: impl Fn(&Accum<D>) -> &[T] + Sync,
+) where
+    T: Copy + Send + Sync + std::ops::Add<Output = T>,
+{
+    let (b, r) = (before.range(), span.range());
+    if r.is_empty() {
+        out[b].fill(zero);
+        return;
+    }
+    if b.start < r.start {
+        out[b.start..b.end.min(r.start)].fill(zero);
+    }
+    if b.end > r.end {
+        out[b.start.max(r.end)..b.end].fill(zero);
+    }
+    let (first, rest) = acc.split_first().expect("at least one buffer");
+    if rest.is_empty() {
+        out[r.clone()].copy_from_slice(&field(first)[r]);
+        return;
+    }
+    let lo = r.start;
+    out[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, o)| {
+        let i = lo + i;
+        let mut s = field(first)[i];
+        for a in rest {
+            s = s + field(a)[i];
+        }
+        *o = s;
+    });
+}
+
+/// Like [`reduce`], but adds the sum to `out` over `span` and leaves the rest.
+pub(crate) fn reduce_add<T, const D: usize>(
+    out: &mut [T],
+    span: Span,
+    acc: &[Accum<D>],
+    field: impl Fn(&Accum<D>) -> &[T] + Sync,
+) where
+    T: Copy + Send + Sync + std::ops::Add<Output = T>,
+{
+    let r = span.range();
+    let lo = r.start;
+    out[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, o)| {
+        let i = lo + i;
+        let mut s = *o;
+        for a in acc {
+            s = s + field(a)[i];
+        }
+        *o = s;
+    });
 }
 
 /// Nodal fields of one step.
@@ -62,6 +190,9 @@ pub struct Grid<const D: usize> {
     pub velocity: Vec<Vector<D>>,
     /// Acceleration with the kinematic conditions applied.
     pub accel: Vec<Vector<D>>,
+    /// Nodes that can hold mass this step (`mass`, `momentum` and `volume` are
+    /// zero outside).
+    pub active: Span,
 }
 
 impl<const D: usize> Grid<D> {
@@ -75,6 +206,7 @@ impl<const D: usize> Grid<D> {
             force: z.clone(),
             velocity: z.clone(),
             accel: z,
+            active: Span::full(nodes),
         }
     }
 }
@@ -90,12 +222,21 @@ pub struct Elements {
     pub pv: Vec<f64>,
     /// Volumetric strain increment of the step (smoothed where smoothing applies).
     pub strain: Vec<f64>,
+    /// Element slots that can hold points this step (`volume`, `mass` and `pv`
+    /// are zero outside).
+    pub active: Span,
 }
 
 impl Elements {
-    /// Zeroed sums for `n` element slots.
+    /// Zeroed sums for `n` element slots, all of them active.
     pub fn new(n: usize) -> Self {
-        Elements { volume: vec![0.0; n], mass: vec![0.0; n], pv: vec![0.0; n], strain: vec![0.0; n] }
+        Elements {
+            volume: vec![0.0; n],
+            mass: vec![0.0; n],
+            pv: vec![0.0; n],
+            strain: vec![0.0; n],
+            active: Span::full(n),
+        }
     }
 }
 
@@ -112,17 +253,6 @@ fn locate<const D: usize>(mesh: &GridMesh<D>, x: &Vector<D>) -> Location {
     mesh.locate(x).expect("material point outside the grid")
 }
 
-/// Sums buffers `1..` into `out`, element by element, in parallel.
-fn reduce_into<T: Copy + Send + Sync + std::ops::Add<Output = T>>(out: &mut [T], first: &[T], rest: &[&[T]]) {
-    out.par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, o)| {
-        let mut s = first[i];
-        for r in rest {
-            s = s + r[i];
-        }
-        *o = s;
-    });
-}
-
 /// Step 1: maps points to nodes and sums them per element.
 pub fn map_to_grid<const D: usize>(
     mesh: &GridMesh<D>,
@@ -135,12 +265,8 @@ pub fn map_to_grid<const D: usize>(
     let n = parts.len();
     let k = acc.len();
     acc.par_iter_mut().enumerate().for_each(|(t, a)| {
-        a.mass.fill(0.0);
-        a.momentum.fill(Vector::<D>::zeros());
-        a.volume.fill(0.0);
-        a.e_volume.fill(0.0);
-        a.e_mass.fill(0.0);
-        a.e_pv.fill(0.0);
+        a.clear_mapping();
+        let (mut nodes, mut elements) = (Span::EMPTY, Span::EMPTY);
         for i in chunk(n, k, t) {
             let x = &parts.x[i];
             let m = parts.mass[i];
@@ -154,33 +280,27 @@ pub fn map_to_grid<const D: usize>(
                 a.momentum[nd] += mv * w;
                 a.volume[nd] += w * vol;
             }
+            // The first node of an element is its lowest index, the last its highest.
+            nodes.cover(loc.nodes[0], loc.nodes[D]);
+            elements.cover(loc.elem, loc.elem);
             a.e_volume[loc.elem] += vol;
             a.e_mass[loc.elem] += m;
             a.e_pv[loc.elem] += vol * water.pressure(rho);
         }
+        a.nodes = nodes;
+        a.elems = elements;
     });
-    let (first, rest) = acc.split_first().expect("at least one buffer");
-    macro_rules! reduce {
-        ($out:expr, $f:ident) => {{
-            let others: Vec<&[_]> = rest.iter().map(|a| a.$f.as_slice()).collect();
-            reduce_into(&mut $out, &first.$f, &others);
-        }};
-    }
-    if rest.is_empty() {
-        grid.mass.copy_from_slice(&first.mass);
-        grid.momentum.copy_from_slice(&first.momentum);
-        grid.volume.copy_from_slice(&first.volume);
-        elems.volume.copy_from_slice(&first.e_volume);
-        elems.mass.copy_from_slice(&first.e_mass);
-        elems.pv.copy_from_slice(&first.e_pv);
-    } else {
-        reduce!(grid.mass, mass);
-        reduce!(grid.momentum, momentum);
-        reduce!(grid.volume, volume);
-        reduce!(elems.volume, e_volume);
-        reduce!(elems.mass, e_mass);
-        reduce!(elems.pv, e_pv);
-    }
+    let nodes = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
+    let elements = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.elems));
+    let zero = Vector::<D>::zeros();
+    reduce(&mut grid.mass, grid.active, nodes, acc, 0.0, |a| &a.mass);
+    reduce(&mut grid.momentum, grid.active, nodes, acc, zero, |a| &a.momentum);
+    reduce(&mut grid.volume, grid.active, nodes, acc, 0.0, |a| &a.volume);
+    reduce(&mut elems.volume, elems.active, elements, acc, 0.0, |a| &a.e_volume);
+    reduce(&mut elems.mass, elems.active, elements, acc, 0.0, |a| &a.e_mass);
+    reduce(&mut elems.pv, elems.active, elements, acc, 0.0, |a| &a.e_pv);
+    grid.active = nodes;
+    elems.active = elements;
 }
 
 /// Steps 4–5: updates point velocities from the nodal accelerations, applies
@@ -203,9 +323,18 @@ pub fn update_velocities<const D: usize>(
     let size = n.div_ceil(k.max(1)).max(1);
     let x = &parts.x;
     let mass = &parts.mass;
+    // Buffers that get no chunk (fewer points than buffers) must not keep
+    // the mapping's momentum.
+    let used = n.div_ceil(size).min(k);
+    // `momentum` holds the mapping's sum over the buffers' spans.
+    let before = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
+    for a in &mut acc[used..] {
+        a.momentum[a.nodes.range()].fill(Vector::<D>::zeros());
+    }
     parts.v.par_chunks_mut(size).zip(parts.density.par_chunks_mut(size)).zip(acc.par_iter_mut()).enumerate().for_each(
         |(t, ((v, rho), a))| {
-            a.momentum.fill(Vector::<D>::zeros());
+            a.momentum[a.nodes.range()].fill(Vector::<D>::zeros());
+            let mut nodes = a.nodes;
             let start = t * size;
             for (i, (v, rho)) in v.iter_mut().zip(rho.iter_mut()).enumerate() {
                 let p = start + i;
@@ -222,20 +351,15 @@ pub fn update_velocities<const D: usize>(
                 for j in 0..=D {
                     a.momentum[loc.nodes[j]] += mv * loc.weights[j];
                 }
+                nodes.cover(loc.nodes[0], loc.nodes[D]);
             }
+            // The points have not moved since the mapping, so this is the
+            // mapping's span; the union keeps the invariant if that changes.
+            a.nodes = nodes;
         },
     );
-    // Only the buffers that received a chunk hold this pass's momentum.
-    let used = n.div_ceil(size).min(k);
-    match used {
-        0 => momentum.fill(Vector::<D>::zeros()),
-        1 => momentum.copy_from_slice(&acc[0].momentum),
-        _ => {
-            let (first, rest) = acc[..used].split_first().expect("at least one buffer");
-            let others: Vec<&[Vector<D>]> = rest.iter().map(|a| a.momentum.as_slice()).collect();
-            reduce_into(momentum, &first.momentum, &others);
-        }
-    }
+    let span = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
+    reduce(momentum, before, span, acc, Vector::<D>::zeros(), |a| &a.momentum);
 }
 
 /// What the position pass saw, for the stability monitor and the report.

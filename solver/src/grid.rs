@@ -1,0 +1,53 @@
+//! The nodal solves of a step (steps 2, 3 and 5 on the nodes): velocity from
+//! momentum, acceleration from force, with the wall and inflow conditions.
+//!
+//! Each is one pass over the nodes, independent per node, run in parallel in
+//! blocks large enough that a small grid does not pay for the threads.
+
+use rayon::prelude::*;
+
+use crate::boundary::{NodeConditions, NO_INFLOW};
+use crate::mesh::Vector;
+use crate::transfer::Grid;
+
+/// Nodes per parallel task: below this a node pass is not worth splitting.
+const NODE_BLOCK: usize = 4096;
+
+/// `v = p / m` at every node (zero where there is no mass), walls applied,
+/// inflow nodes set to their inflow's velocity `inflow_v(i)`.
+pub fn nodal_velocities<const D: usize>(
+    grid: &mut Grid<D>,
+    nodes: &NodeConditions,
+    inflow_v: impl Fn(usize) -> Vector<D> + Sync,
+) {
+    let (mass, momentum) = (&grid.mass, &grid.momentum);
+    grid.velocity.par_iter_mut().enumerate().with_min_len(NODE_BLOCK).for_each(|(n, out)| {
+        let m = mass[n];
+        let mut v = if m > 0.0 { momentum[n] / m } else { Vector::<D>::zeros() };
+        nodes.apply_walls(n, &mut v);
+        if nodes.inflow[n] != NO_INFLOW {
+            v = inflow_v(nodes.inflow[n] as usize);
+        }
+        *out = v;
+    });
+}
+
+/// `a = F / m + g` at every node (zero where there is no mass), walls
+/// applied, inflow nodes given their inflow's acceleration `inflow_a(i)`.
+pub fn nodal_accelerations<const D: usize>(
+    grid: &mut Grid<D>,
+    nodes: &NodeConditions,
+    gravity: &Vector<D>,
+    inflow_a: impl Fn(usize) -> Vector<D> + Sync,
+) {
+    let (mass, force) = (&grid.mass, &grid.force);
+    grid.accel.par_iter_mut().enumerate().with_min_len(NODE_BLOCK).for_each(|(n, out)| {
+        let m = mass[n];
+        let mut a = if m > 0.0 { force[n] / m + gravity } else { Vector::<D>::zeros() };
+        nodes.apply_walls(n, &mut a);
+        if nodes.inflow[n] != NO_INFLOW {
+            a = inflow_a(nodes.inflow[n] as usize);
+        }
+        *out = a;
+    });
+}
