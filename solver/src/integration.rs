@@ -15,10 +15,11 @@
 //! nodal velocities, which is the same for every point of the element.
 
 use nalgebra::SMatrix;
+use rayon::prelude::*;
 
 use crate::constitutive::Water;
-use crate::mesh::{simplices_per_cell, GridMesh, Vector};
-use crate::transfer::Elements;
+use crate::mesh::{simplices_per_cell, GridMesh, Vector, MAX_NODES};
+use crate::transfer::{reduce_add, Accum, Elements, Span};
 
 /// How each element is integrated this step.
 #[derive(Debug, Clone, Copy)]
@@ -57,36 +58,74 @@ pub fn velocity_gradient<const D: usize>(mesh: &GridMesh<D>, e: usize, velocity:
 }
 
 /// Adds `−Σ_e Bᵀ σ_e w_e` to `force` for every element holding points.
+///
+/// The active element slots ([`Elements::active`]) are split into one
+/// contiguous block per buffer of `acc`; each block scatters into its own
+/// buffer, and the buffers are then added to `force` over the nodes they
+/// touched.
 pub fn internal_force<const D: usize>(
     mesh: &GridMesh<D>,
     water: &Water,
     rule: &IntegrationRule,
     elems: &Elements,
     velocity: &[Vector<D>],
+    acc: &mut [Accum<D>],
     force: &mut [Vector<D>],
 ) {
-    let ns = simplices_per_cell(D);
-    let viscous = water.mu > 0.0;
-    for e in 0..elems.volume.len() {
-        let vol = elems.volume[e];
-        if vol <= 0.0 {
-            continue;
+    let active = elems.active.range();
+    let (lo, n) = (active.start, active.len());
+    let k = acc.len();
+    acc.par_iter_mut().enumerate().for_each(|(t, a)| {
+        a.force[a.force_nodes.range()].fill(Vector::<D>::zeros());
+        let mut touched = Span::EMPTY;
+        let size = n.div_ceil(k.max(1));
+        let block = (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n);
+        for e in block {
+            if let Some(f) = element_force(mesh, water, rule, elems, velocity, e) {
+                let nodes = mesh.element_nodes(e);
+                for (kk, fk) in f.iter().enumerate().take(D + 1) {
+                    a.force[nodes[kk]] += fk;
+                }
+                // The first node of an element is its lowest index, the last its highest.
+                touched.cover(nodes[0], nodes[D]);
+            }
         }
-        let w = rule.weight(vol);
-        let p_mean = elems.pv[e] / vol;
-        let mut sigma = SMatrix::<f64, D, D>::zeros();
-        if viscous {
-            sigma = water.viscous_stress(&velocity_gradient(mesh, e, velocity));
-        }
-        for d in 0..D {
-            sigma[(d, d)] -= p_mean;
-        }
-        let nodes = mesh.element_nodes(e);
-        let grads = mesh.grads(e % ns);
-        for k in 0..=D {
-            force[nodes[k]] -= sigma * grads[k] * w;
-        }
+        a.force_nodes = touched;
+    });
+    let span = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.force_nodes));
+    reduce_add(force, span, acc, |a| &a.force);
+}
+
+/// Nodal forces `−Bᵀ σ w` of element `e` (first `D+1` used), `None` when it
+/// holds no points.
+#[inline]
+fn element_force<const D: usize>(
+    mesh: &GridMesh<D>,
+    water: &Water,
+    rule: &IntegrationRule,
+    elems: &Elements,
+    velocity: &[Vector<D>],
+    e: usize,
+) -> Option<[Vector<D>; MAX_NODES]> {
+    let vol = elems.volume[e];
+    if vol <= 0.0 {
+        return None;
     }
+    let w = rule.weight(vol);
+    let p_mean = elems.pv[e] / vol;
+    let mut sigma = SMatrix::<f64, D, D>::zeros();
+    if water.mu > 0.0 {
+        sigma = water.viscous_stress(&velocity_gradient(mesh, e, velocity));
+    }
+    for d in 0..D {
+        sigma[(d, d)] -= p_mean;
+    }
+    let grads = mesh.grads(e % simplices_per_cell(D));
+    let mut f = [Vector::<D>::zeros(); MAX_NODES];
+    for k in 0..=D {
+        f[k] = -(sigma * grads[k] * w);
+    }
+    Some(f)
 }
 
 #[cfg(test)]
@@ -112,7 +151,8 @@ mod tests {
         let rule = IntegrationRule { mixed: true, filled_volume: 0.9 * ve, element_volume: ve };
         let vel = vec![Vector::<2>::zeros(); mesh.node_count()];
         let mut f = vec![Vector::<2>::zeros(); mesh.node_count()];
-        internal_force(&mesh, &water, &rule, &elems, &vel, &mut f);
+        let mut acc = [Accum::new(mesh.node_count(), n)];
+        internal_force(&mesh, &water, &rule, &elems, &vel, &mut acc, &mut f);
         let interior = mesh.node_index([1, 1]);
         assert!(f[interior].norm() < 1e-9);
         // A boundary node is pushed outward by p × its share of the face (0.1 m).

@@ -341,7 +341,15 @@ impl<const D: usize> Simulation<D> {
 
         // 2. Internal force (mixed integration) and boundary tractions.
         self.grid.force.fill(Vector::<D>::zeros());
-        internal_force(mesh, &self.water, &self.rule, &self.elems, &self.grid.velocity, &mut self.grid.force);
+        internal_force(
+            mesh,
+            &self.water,
+            &self.rule,
+            &self.elems,
+            &self.grid.velocity,
+            &mut self.acc,
+            &mut self.grid.force,
+        );
         clock.lap(&mut self.stage_times, Stage::InternalForce);
         let ns = simplices_per_cell(D);
         for out in &mut self.bounds.outflows {

@@ -13,25 +13,49 @@ use rayon::prelude::*;
 
 use crate::integration::velocity_gradient;
 use crate::mesh::{GridMesh, Vector};
-use crate::transfer::Elements;
+use crate::transfer::{Elements, Span};
 
-/// Node-sized scratch for the smoothing average.
+/// Node-sized scratch for the smoothing average: the summed node values, and
+/// one pair of scatter buffers per thread (zero outside their spans).
 #[derive(Debug, Clone)]
 pub struct SmoothingScratch {
     sum: Vec<f64>,
     weight: Vec<f64>,
+    /// Nodes of `sum` and `weight` written last step.
+    summed: Span,
+    threads: Vec<NodeSums>,
+    /// Element slots of `strain` written last step.
+    strained: Span,
+}
+
+/// One thread's Σ V_e Δε_e and Σ V_e per node.
+#[derive(Debug, Clone)]
+struct NodeSums {
+    sum: Vec<f64>,
+    weight: Vec<f64>,
+    nodes: Span,
 }
 
 impl SmoothingScratch {
-    /// Scratch for `nodes` nodes.
+    /// Scratch for `nodes` nodes, one buffer pair per thread of the current pool.
     pub fn new(nodes: usize) -> Self {
-        SmoothingScratch { sum: vec![0.0; nodes], weight: vec![0.0; nodes] }
+        let threads = rayon::current_num_threads().max(1);
+        SmoothingScratch {
+            sum: vec![0.0; nodes],
+            weight: vec![0.0; nodes],
+            summed: Span::EMPTY,
+            threads: (0..threads)
+                .map(|_| NodeSums { sum: vec![0.0; nodes], weight: vec![0.0; nodes], nodes: Span::EMPTY })
+                .collect(),
+            strained: Span::full(0),
+        }
     }
 }
 
 /// Computes `Δε_vol = Δt ∇·v` for every element holding points and, when
 /// `smooth` holds a weight β, replaces the values of filled elements by
-/// β × smoothed + (1 − β) × own.
+/// β × smoothed + (1 − β) × own. Only the active element slots
+/// ([`Elements::active`]) are visited; `strain` is zero outside them.
 pub fn strain_increments<const D: usize>(
     mesh: &GridMesh<D>,
     velocity: &[Vector<D>],
@@ -41,28 +65,21 @@ pub fn strain_increments<const D: usize>(
     elems: &mut Elements,
     scratch: &mut SmoothingScratch,
 ) {
+    let active = elems.active;
+    let lo = active.range().start;
+    clear_outside(&mut elems.strain, scratch.strained, active);
+    scratch.strained = active;
     let volume = &elems.volume;
-    elems.strain.par_iter_mut().enumerate().with_min_len(4096).for_each(|(e, s)| {
+    elems.strain[active.range()].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, s)| {
+        let e = lo + i;
         *s = if volume[e] > 0.0 { velocity_gradient(mesh, e, velocity).trace() * dt } else { 0.0 };
     });
     let Some(beta) = smooth else { return };
-    scratch.sum.fill(0.0);
-    scratch.weight.fill(0.0);
-    // Every element has the same volume on this mesh, so the volume weights are
-    // equal; they are kept explicit for an unstructured mesh.
-    let ve = mesh.element_volume();
-    for e in 0..elems.volume.len() {
-        if elems.volume[e] < filled_volume {
-            continue;
-        }
-        for &n in &mesh.element_nodes(e)[..=D] {
-            scratch.sum[n] += ve * elems.strain[e];
-            scratch.weight[n] += ve;
-        }
-    }
+    node_averages(mesh, elems, filled_volume, scratch);
     let (sum, weight) = (&scratch.sum, &scratch.weight);
     let volume = &elems.volume;
-    elems.strain.par_iter_mut().enumerate().with_min_len(4096).for_each(|(e, s)| {
+    elems.strain[active.range()].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, s)| {
+        let e = lo + i;
         if volume[e] < filled_volume {
             return;
         }
@@ -73,6 +90,78 @@ pub fn strain_increments<const D: usize>(
         }
         *s = beta * acc / (D as f64 + 1.0) + (1.0 - beta) * *s;
     });
+}
+
+/// Volume-weighted sums of the filled elements' strain increments at their
+/// nodes, into `scratch.sum` and `scratch.weight`: each thread scatters one
+/// contiguous block of the active elements, then the blocks are added.
+fn node_averages<const D: usize>(
+    mesh: &GridMesh<D>,
+    elems: &Elements,
+    filled_volume: f64,
+    scratch: &mut SmoothingScratch,
+) {
+    let active = elems.active.range();
+    let (lo, n) = (active.start, active.len());
+    let k = scratch.threads.len();
+    // Every element has the same volume on this mesh, so the volume weights are
+    // equal; they are kept explicit for an unstructured mesh.
+    let ve = mesh.element_volume();
+    scratch.threads.par_iter_mut().enumerate().for_each(|(t, b)| {
+        b.sum[b.nodes.range()].fill(0.0);
+        b.weight[b.nodes.range()].fill(0.0);
+        let mut touched = Span::EMPTY;
+        let size = n.div_ceil(k);
+        for e in (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n) {
+            if elems.volume[e] < filled_volume {
+                continue;
+            }
+            let nodes = mesh.element_nodes(e);
+            for &nd in &nodes[..=D] {
+                b.sum[nd] += ve * elems.strain[e];
+                b.weight[nd] += ve;
+            }
+            touched.cover(nodes[0], nodes[D]);
+        }
+        b.nodes = touched;
+    });
+    let span = scratch.threads.iter().fold(Span::EMPTY, |s, b| s.union(b.nodes));
+    clear_outside(&mut scratch.sum, scratch.summed, span);
+    clear_outside(&mut scratch.weight, scratch.summed, span);
+    scratch.summed = span;
+    let (first, rest) = scratch.threads.split_first().expect("at least one buffer");
+    let r = span.range();
+    let lo = r.start;
+    scratch.sum[r.clone()]
+        .par_iter_mut()
+        .zip(scratch.weight[r].par_iter_mut())
+        .enumerate()
+        .with_min_len(4096)
+        .for_each(|(i, (s, w))| {
+            let i = lo + i;
+            let (mut a, mut b) = (first.sum[i], first.weight[i]);
+            for o in rest {
+                a += o.sum[i];
+                b += o.weight[i];
+            }
+            *s = a;
+            *w = b;
+        });
+}
+
+/// Zeroes `v` over `before` outside `now`.
+fn clear_outside(v: &mut [f64], before: Span, now: Span) {
+    let (b, r) = (before.range(), now.range());
+    if r.is_empty() {
+        v[b].fill(0.0);
+        return;
+    }
+    if b.start < r.start {
+        v[b.start..b.end.min(r.start)].fill(0.0);
+    }
+    if b.end > r.end {
+        v[b.start.max(r.end)..b.end].fill(0.0);
+    }
 }
 
 #[cfg(test)]
