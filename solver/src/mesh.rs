@@ -81,21 +81,30 @@ pub struct GridMesh<const D: usize> {
     node_stride: [usize; D],
     kinds: Vec<CellKind>,
     types: Vec<SimplexType<D>>,
+    /// `cells` as floats, the bounds of point location.
+    cells_f: [f64; D],
+    /// First node of every cell, precomputed: element passes would otherwise
+    /// pay two integer divisions per axis and element.
+    base_nodes: Vec<u32>,
     /// Simplex type by the pattern of pairwise comparisons of the local
     /// coordinates (see [`order_code`]); patterns no point can produce map to 0.
     type_by_order: Vec<u8>,
 }
 
-/// Cell index `⌊r⌋` along one axis of `cells` cells, `None` outside
-/// (`r` in grid units; NaN is outside).
+/// Cell index `⌊r⌋` along one axis of `cells` cells (as a float), `None`
+/// outside (`r` in grid units; NaN is outside).
 ///
 /// The range is checked first, so truncation equals the floor: on the x86-64
 /// baseline (no SSE4.1 `roundsd`) `f64::floor` is a libm call, and it was 7 %
-/// of a step.
+/// of a step. The float bound is precomputed because a `usize → f64`
+/// conversion is several instructions there.
 #[inline]
-fn grid_index(r: f64, cells: usize) -> Option<usize> {
-    if r >= 0.0 && r < cells as f64 {
-        Some(r as usize)
+fn grid_index(r: f64, cells: f64) -> Option<usize> {
+    if r >= 0.0 && r < cells {
+        // SAFETY: `r` is finite and in `[0, cells)`, and a grid has far fewer
+        // than 2³¹ cells per axis, so the value fits an `i32`. (A checked `as`
+        // conversion adds saturation tests to the hottest line of a step.)
+        Some(unsafe { r.to_int_unchecked::<i32>() } as usize)
     } else {
         None
     }
@@ -198,6 +207,12 @@ impl<const D: usize> GridMesh<D> {
         for (s, t) in types.iter().enumerate() {
             type_by_order[order_code_of_perm(&t.perm)] = s as u8;
         }
+        let cell_count: usize = cells.iter().product();
+        assert!(cells.iter().all(|&c| c < i32::MAX as usize), "too many cells along an axis");
+        assert!(cells.iter().map(|c| c + 1).product::<usize>() <= u32::MAX as usize, "grid too large");
+        let base_nodes = (0..cell_count)
+            .map(|c| (0..D).map(|d| ((c / cell_stride[d]) % cells[d]) * node_stride[d]).sum::<usize>() as u32)
+            .collect();
         GridMesh {
             origin,
             origin_index,
@@ -205,8 +220,10 @@ impl<const D: usize> GridMesh<D> {
             cells,
             cell_stride,
             node_stride,
-            kinds: vec![CellKind::Absent; cells.iter().product()],
+            cells_f: cells.map(|c| c as f64),
+            kinds: vec![CellKind::Absent; cell_count],
             types,
+            base_nodes,
             type_by_order,
         }
     }
@@ -295,11 +312,7 @@ impl<const D: usize> GridMesh<D> {
     /// First node of cell `c` (its lower corner).
     #[inline]
     fn cell_base_node(&self, c: usize) -> usize {
-        let mut n = 0;
-        for d in 0..D {
-            n += ((c / self.cell_stride[d]) % self.cells[d]) * self.node_stride[d];
-        }
-        n
+        self.base_nodes[c] as usize
     }
 
     /// Cell containing `x` (by floor), without looking at its kind.
@@ -307,7 +320,7 @@ impl<const D: usize> GridMesh<D> {
     pub fn cell_of(&self, x: &Vector<D>) -> Option<usize> {
         let mut c = 0;
         for d in 0..D {
-            let i = grid_index((x[d] - self.origin[d]) / self.h, self.cells[d])?;
+            let i = grid_index((x[d] - self.origin[d]) / self.h, self.cells_f[d])?;
             c += i * self.cell_stride[d];
         }
         Some(c)
@@ -325,10 +338,10 @@ impl<const D: usize> GridMesh<D> {
         let mut xi = [0.0f64; D];
         for d in 0..D {
             let r = (x[d] - self.origin[d]) * inv_h;
-            let i = grid_index(r, self.cells[d])?;
+            let i = grid_index(r, self.cells_f[d])?;
             c += i * self.cell_stride[d];
             base += i * self.node_stride[d];
-            xi[d] = r - i as f64;
+            xi[d] = r - i as i32 as f64;
         }
         // The order of the axes by decreasing local coordinate names the simplex.
         let stype = self.type_by_order[order_code(&xi)] as usize;
