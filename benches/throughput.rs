@@ -12,14 +12,15 @@
 //!   whole runs of 400 steps, median of five, as the first benchmark did, so
 //!   figures stay comparable across versions.
 //!
-//! Resident memory per point is the growth of the process's resident set
-//! while the simulation is built, divided by the points (Linux only).
+//! Memory per point is the heap the simulation holds once built (counted by
+//! a wrapper around the system allocator), divided by its points.
 //!
 //! `cargo bench --bench throughput -- --quick` is a smoke check (a few
 //! seconds): the small box only, one repetition of a few steps.
 //! `-- --no-dam-break` skips the dam break rows.
 
-use std::sync::atomic::AtomicBool;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
 use mpflow_solver::{Scene, Silent, Simulation, Stage};
@@ -73,12 +74,35 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Resident set size of this process in bytes (0 where /proc is missing).
-fn resident_bytes() -> f64 {
-    std::fs::read_to_string("/proc/self/statm")
-        .ok()
-        .and_then(|s| s.split_whitespace().nth(1).and_then(|p| p.parse::<f64>().ok()))
-        .map_or(0.0, |pages| pages * 4096.0)
+/// The system allocator, counting the bytes currently allocated.
+struct Counting;
+
+static LIVE_BYTES: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: every call is forwarded unchanged to the system allocator; the
+// counter is only bookkeeping.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        LIVE_BYTES.fetch_add(layout.size(), Ordering::Relaxed);
+        System.alloc(layout)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        LIVE_BYTES.fetch_sub(layout.size(), Ordering::Relaxed);
+        System.dealloc(ptr, layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        LIVE_BYTES.fetch_add(new_size, Ordering::Relaxed);
+        LIVE_BYTES.fetch_sub(layout.size(), Ordering::Relaxed);
+        System.realloc(ptr, layout, new_size)
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// Heap bytes allocated now.
+fn heap_bytes() -> f64 {
+    LIVE_BYTES.load(Ordering::Relaxed) as f64
 }
 
 /// One timed row of the box benchmark.
@@ -91,16 +115,18 @@ struct Row {
 }
 
 fn run_box<const D: usize>(cells: usize, reps: usize, quick: bool) -> Row {
-    let before = resident_bytes();
-    let mut sim = Simulation::<D>::new(&box_scene(D, cells)).expect("box simulation");
+    let scene = box_scene(D, cells);
+    let before = heap_bytes();
+    let mut sim = Simulation::<D>::new(&scene).expect("box simulation");
     let points = sim.particles().len();
-    let bytes_per_point = (resident_bytes() - before).max(0.0) / points as f64;
     // About 0.3 s of work per repetition at 3 M particle-steps/s.
     let steps = if quick { 5 } else { (1e6 / points as f64).clamp(3.0, 200.0) as usize };
     let step = |sim: &mut Simulation<D>| sim.step(f64::INFINITY).expect("box step");
     for _ in 0..2 {
         step(&mut sim);
     }
+    // After the warm-up steps: scratch buffers that grow on first use are in.
+    let bytes_per_point = (heap_bytes() - before) / points as f64;
     let mut rates = Vec::new();
     for _ in 0..reps {
         let t = Instant::now();

@@ -462,20 +462,16 @@ pub fn update_positions<const D: usize>(
         .fold(PassStats::empty, |mut st, (i, ((x, rho), flag))| {
             let loc = locate(mesh, x);
             let mut vn = Vector::<D>::zeros();
-            let mut fill = 0.0;
             for j in 0..=D {
-                let nd = loc.nodes[j];
-                let w = loc.weights[j];
-                vn += inp.velocity[nd] * w;
-                let full = inp.full_volume[nd];
-                fill += w * if full > 0.0 { inp.node_volume[nd] / full } else { 1.0 };
+                vn += inp.velocity[loc.nodes[j]] * loc.weights[j];
             }
             let old = *x;
             *x += vn * inp.dt;
             let e = loc.elem;
             let mut r = inp.water.compress(*rho, inp.elems.strain[e]);
             let in_domain = matches!(mesh.kind(loc.cell), CellKind::Domain);
-            if in_domain && inp.elems.volume[e] < inp.filled_volume && fill < inp.free_surface_fill {
+            // The fill ratio (three divisions) is only needed in partly filled elements.
+            if in_domain && inp.elems.volume[e] < inp.filled_volume && fill_ratio(inp, &loc) < inp.free_surface_fill {
                 // Free surface: no pressure (keep an expansion, drop a compression).
                 r = r.min(inp.water.rho0);
             }
@@ -510,6 +506,19 @@ pub fn update_positions<const D: usize>(
             st
         })
         .reduce(PassStats::empty, PassStats::merge)
+}
+
+/// Nodal fill ratio (mapped point volume over the node's full share)
+/// interpolated to a point; nodes without a full share count as full.
+#[inline]
+fn fill_ratio<const D: usize>(inp: &PositionInputs<'_, D>, loc: &Location) -> f64 {
+    let mut fill = 0.0;
+    for j in 0..=D {
+        let nd = loc.nodes[j];
+        let full = inp.full_volume[nd];
+        fill += loc.weights[j] * if full > 0.0 { inp.node_volume[nd] / full } else { 1.0 };
+    }
+    fill
 }
 
 enum Destination {
