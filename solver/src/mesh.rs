@@ -330,7 +330,9 @@ impl<const D: usize> GridMesh<D> {
     ///
     /// Returns `None` outside the grid. The cell may be [`CellKind::Absent`];
     /// callers check [`GridMesh::kind`].
-    #[inline]
+    // Always inlined: in 3D the compiler otherwise keeps it out of line, and the
+    // large returned value then goes through memory (about a third of a step).
+    #[inline(always)]
     pub fn locate(&self, x: &Vector<D>) -> Option<Location> {
         let inv_h = 1.0 / self.h;
         let mut c = 0usize;
