@@ -331,7 +331,6 @@ impl<const D: usize> Simulation<D> {
 
         // 1. Map point mass, momentum and volume to the nodes; element sums.
         transfer::map_to_grid(mesh, &self.water, &self.particles, &mut self.acc, &mut self.grid, &mut self.elems);
-
         clock.lap(&mut self.stage_times, Stage::Mapping);
 
         // Nodal velocity with the kinematic conditions (for the viscous rate).
