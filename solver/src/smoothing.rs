@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use crate::integration::velocity_gradient;
 use crate::mesh::{GridMesh, Vector};
-use crate::transfer::{Elements, Span};
+use crate::transfer::{zero_outside, Elements, Span};
 
 /// Node-sized scratch for the smoothing average: the summed node values, and
 /// one pair of scatter buffers per thread (zero outside their spans).
@@ -47,7 +47,7 @@ impl SmoothingScratch {
             threads: (0..threads)
                 .map(|_| NodeSums { sum: vec![0.0; nodes], weight: vec![0.0; nodes], nodes: Span::EMPTY })
                 .collect(),
-            strained: Span::full(0),
+            strained: Span::EMPTY,
         }
     }
 }
@@ -67,7 +67,7 @@ pub fn strain_increments<const D: usize>(
 ) {
     let active = elems.active;
     let lo = active.range().start;
-    clear_outside(&mut elems.strain, scratch.strained, active);
+    zero_outside(&mut elems.strain, scratch.strained, active, 0.0);
     scratch.strained = active;
     let volume = &elems.volume;
     elems.strain[active.range()].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, s)| {
@@ -126,8 +126,8 @@ fn node_averages<const D: usize>(
         b.nodes = touched;
     });
     let span = scratch.threads.iter().fold(Span::EMPTY, |s, b| s.union(b.nodes));
-    clear_outside(&mut scratch.sum, scratch.summed, span);
-    clear_outside(&mut scratch.weight, scratch.summed, span);
+    zero_outside(&mut scratch.sum, scratch.summed, span, 0.0);
+    zero_outside(&mut scratch.weight, scratch.summed, span, 0.0);
     scratch.summed = span;
     let (first, rest) = scratch.threads.split_first().expect("at least one buffer");
     let r = span.range();
@@ -147,21 +147,6 @@ fn node_averages<const D: usize>(
             *s = a;
             *w = b;
         });
-}
-
-/// Zeroes `v` over `before` outside `now`.
-fn clear_outside(v: &mut [f64], before: Span, now: Span) {
-    let (b, r) = (before.range(), now.range());
-    if r.is_empty() {
-        v[b].fill(0.0);
-        return;
-    }
-    if b.start < r.start {
-        v[b.start..b.end.min(r.start)].fill(0.0);
-    }
-    if b.end > r.end {
-        v[b.start.max(r.end)..b.end].fill(0.0);
-    }
 }
 
 #[cfg(test)]

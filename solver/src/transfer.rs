@@ -14,7 +14,11 @@
 //! accumulation buffers (one per thread) and scatters into its own buffer;
 //! the buffers are then summed. Points are kept sorted by cell
 //! ([`crate::particles::Particles::sort_by_cell`]), so a chunk touches a
-//! compact set of nodes. Nothing here allocates once the buffers exist.
+//! compact band of nodes; each buffer records that band ([`Span`]), and
+//! clearing and summing cost the band, not the whole grid. The points are
+//! located afresh in each pass: storing the location (element and weights)
+//! was measured and cost as much as it saved. Nothing here allocates once
+//! the buffers exist.
 
 use rayon::prelude::*;
 
@@ -127,16 +131,10 @@ fn reduce<T, const D: usize>(
 ) where
     T: Copy + Send + Sync + std::ops::Add<Output = T>,
 {
-    let (b, r) = (before.range(), span.range());
+    zero_outside(out, before, span, zero);
+    let r = span.range();
     if r.is_empty() {
-        out[b].fill(zero);
         return;
-    }
-    if b.start < r.start {
-        out[b.start..b.end.min(r.start)].fill(zero);
-    }
-    if b.end > r.end {
-        out[b.start.max(r.end)..b.end].fill(zero);
     }
     let (first, rest) = acc.split_first().expect("at least one buffer");
     if rest.is_empty() {
@@ -152,6 +150,21 @@ fn reduce<T, const D: usize>(
         }
         *o = s;
     });
+}
+
+/// Zeroes `v` over `before` where it lies outside `now`.
+pub(crate) fn zero_outside<T: Copy>(v: &mut [T], before: Span, now: Span, zero: T) {
+    let (b, r) = (before.range(), now.range());
+    if r.is_empty() {
+        v[b].fill(zero);
+        return;
+    }
+    if b.start < r.start {
+        v[b.start..b.end.min(r.start)].fill(zero);
+    }
+    if b.end > r.end {
+        v[b.start.max(r.end)..b.end].fill(zero);
+    }
 }
 
 /// Like [`reduce`], but adds the sum to `out` over `span` and leaves the rest.
