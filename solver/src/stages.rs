@@ -20,7 +20,7 @@ pub enum Stage {
     VelocityUpdate,
     /// Step 6: volumetric strain increments and their smoothing.
     Smoothing,
-    /// Steps 7: positions, density, free-surface and cavitation rules.
+    /// Step 7: positions, density, free-surface and cavitation rules.
     PositionUpdate,
     /// Step 8 and the rest: monitor, point removal and creation, sorting.
     Other,
