@@ -35,6 +35,7 @@ pub enum CellKind {
 
 impl CellKind {
     /// True for every cell that has elements (domain and boundary layers).
+    #[inline]
     pub fn present(self) -> bool {
         !matches!(self, CellKind::Absent)
     }
@@ -111,6 +112,11 @@ fn grid_index(r: f64, cells: f64) -> Option<usize> {
 }
 
 /// Number of simplices per cell, `D!`.
+///
+/// `#[inline]` matters: without it a caller in another crate (the service, a
+/// benchmark) gets a call and then divides element ids by a value it does not
+/// know, which made a step there about a quarter slower.
+#[inline]
 pub const fn simplices_per_cell(d: usize) -> usize {
     match d {
         1 => 1,

@@ -42,6 +42,7 @@ impl Span {
     pub const EMPTY: Span = Span { lo: usize::MAX, hi: 0 };
 
     /// All of `0..n`.
+    #[inline]
     pub fn full(n: usize) -> Self {
         Span { lo: 0, hi: n }
     }
@@ -52,10 +53,12 @@ impl Span {
         self.hi = self.hi.max(hi + 1);
     }
     /// The smallest span covering both.
+    #[inline]
     pub fn union(self, other: Span) -> Span {
         Span { lo: self.lo.min(other.lo), hi: self.hi.max(other.hi) }
     }
     /// The indices, empty for an empty span.
+    #[inline]
     pub fn range(self) -> std::ops::Range<usize> {
         if self.lo < self.hi {
             self.lo..self.hi
