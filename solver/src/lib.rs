@@ -34,6 +34,7 @@ pub mod boundary;
 pub mod constitutive;
 pub mod error;
 pub mod geometry;
+pub mod grid;
 pub mod integration;
 pub mod mesh;
 pub mod outputs;
@@ -42,6 +43,7 @@ pub mod scene;
 pub mod seeding;
 pub mod simulation;
 pub mod smoothing;
+pub mod stages;
 pub mod timestep;
 pub mod transfer;
 
@@ -51,6 +53,7 @@ pub use error::{SceneError, SolverError};
 pub use outputs::{Metric, Report, SectionSample};
 pub use scene::Scene;
 pub use simulation::{Observer, Progress, Silent, Simulation, Snapshot};
+pub use stages::{Stage, StageTimes};
 
 /// Runs a scene to its end time in the dimension it asks for.
 ///
