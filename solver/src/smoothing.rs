@@ -94,11 +94,7 @@ pub fn strain_increments<const D: usize>(
 /// Volume-weighted sums of the filled elements' strain increments at their
 /// nodes, into `scratch.sum` and `scratch.weight`: each thread scatters one
 /// contiguous block of the active elements, then the blocks are added.
-fn node_averages<const D: usize>(
-    mesh: &GridMesh<D>,
-    elems: &Elements,
-    scratch: &mut SmoothingScratch,
-) {
+fn node_averages<const D: usize>(mesh: &GridMesh<D>, elems: &Elements, scratch: &mut SmoothingScratch) {
     let active = elems.active.range();
     let (lo, n) = (active.start, active.len());
     let k = scratch.threads.len();

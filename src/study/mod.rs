@@ -3,9 +3,11 @@
 //!
 //! * [`convergence`]: error against run time over cell sizes and PPE.
 //! * [`stability`]: stiff and extreme variants of the shipped cases.
+//! * [`throughput`]: particle-steps per second and where the step spends them.
 
 pub mod convergence;
 pub mod stability;
+pub mod throughput;
 
 use std::sync::atomic::AtomicBool;
 
@@ -19,6 +21,8 @@ pub enum Study {
     Convergence(convergence::Args),
     /// Stiff and extreme variants: stable or not, and why.
     Stability(stability::Args),
+    /// Particle-steps per second of one step, 2D and 3D, by size and threads.
+    Throughput(throughput::Args),
 }
 
 /// Runs a study.
@@ -26,6 +30,7 @@ pub fn run(study: Study) -> anyhow::Result<()> {
     match study {
         Study::Convergence(a) => convergence::run(a),
         Study::Stability(a) => stability::run(a),
+        Study::Throughput(a) => throughput::run(a),
     }
 }
 
