@@ -76,6 +76,8 @@ pub struct GridMesh<const D: usize> {
     pub origin_index: [i64; D],
     /// Cell edge (m).
     pub h: f64,
+    /// 1 / h, so that every point location uses the same multiplication.
+    inv_h: f64,
     /// Number of cells along each axis.
     pub cells: [usize; D],
     cell_stride: [usize; D],
@@ -223,6 +225,7 @@ impl<const D: usize> GridMesh<D> {
             origin,
             origin_index,
             h,
+            inv_h: 1.0 / h,
             cells,
             cell_stride,
             node_stride,
@@ -326,7 +329,7 @@ impl<const D: usize> GridMesh<D> {
     pub fn cell_of(&self, x: &Vector<D>) -> Option<usize> {
         let mut c = 0;
         for d in 0..D {
-            let i = grid_index((x[d] - self.origin[d]) / self.h, self.cells_f[d])?;
+            let i = grid_index((x[d] - self.origin[d]) * self.inv_h, self.cells_f[d])?;
             c += i * self.cell_stride[d];
         }
         Some(c)
@@ -340,7 +343,7 @@ impl<const D: usize> GridMesh<D> {
     // large returned value then goes through memory (about a third of a step).
     #[inline(always)]
     pub fn locate(&self, x: &Vector<D>) -> Option<Location> {
-        let inv_h = 1.0 / self.h;
+        let inv_h = self.inv_h;
         let mut c = 0usize;
         let mut base = 0usize;
         let mut xi = [0.0f64; D];
