@@ -85,9 +85,10 @@ fn quick() -> pb::CaseSpec {
     preset("hydrostatic-column", &["mesh.cell=0.02", "time.end=0.02"])
 }
 
-/// A job with section profiles at t = 0.5 s; runs in about half a second.
+/// A job with section profiles at t = 0.5 and 1.0 s; runs for about a second,
+/// long enough for a watcher attached right after submission to see it run.
 fn overfall_short() -> pb::CaseSpec {
-    preset("free-overfall", &["mesh.cell=0.03", "particles.per_element=4", "time.end=0.5"])
+    preset("free-overfall", &["mesh.cell=0.03", "time.end=1.5"])
 }
 
 /// A job that runs for a minute or more unless stopped.
