@@ -834,7 +834,7 @@ impl<const D: usize> Simulation<D> {
     ) -> Report {
         let mesh = &self.geo.mesh;
         let ns = simplices_per_cell(D);
-        let present: Vec<usize> = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).collect();
+        let present = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).count();
         let nodes = self.bounds.nodes.full_volume.iter().filter(|&&v| v > 0.0).count();
         let s = &self.stats;
         let c = self.water.wave_speed();
@@ -842,7 +842,7 @@ impl<const D: usize> Simulation<D> {
         Report {
             case: self.scene.name.clone(),
             dimension: D,
-            mesh: outputs::MeshReport { cell: mesh.h, elements: present.len() * ns, nodes },
+            mesh: outputs::MeshReport { cell: mesh.h, elements: present * ns, nodes },
             ppe: self.scene.particles.per_element,
             steps: self.steps,
             dt: if self.steps > 0 { s.dt_sum / self.steps as f64 } else { self.initial_dt().0 },
