@@ -20,7 +20,7 @@ use nalgebra::SMatrix;
 use rayon::prelude::*;
 
 use crate::constitutive::Water;
-use crate::mesh::{simplices_per_cell, GridMesh, Vector, MAX_NODES};
+use crate::mesh::{GridMesh, Vector, MAX_NODES};
 use crate::transfer::{reduce_add, Accum, Elements, Span};
 
 /// How each element is integrated this step.
@@ -82,7 +82,7 @@ pub fn classify<const D: usize>(
 #[inline]
 pub fn velocity_gradient<const D: usize>(mesh: &GridMesh<D>, e: usize, velocity: &[Vector<D>]) -> SMatrix<f64, D, D> {
     let nodes = mesh.element_nodes(e);
-    let grads = mesh.grads(e % simplices_per_cell(D));
+    let grads = mesh.element_grads(e);
     let mut l = SMatrix::<f64, D, D>::zeros();
     for k in 0..=D {
         l += velocity[nodes[k]] * grads[k].transpose();
@@ -108,57 +108,75 @@ pub fn internal_force<const D: usize>(
     let active = elems.active.range();
     let (lo, n) = (active.start, active.len());
     let k = acc.len();
+    let size = n.div_ceil(k.max(1));
+    let (nn, ne) = (mesh.node_count(), mesh.element_slots());
+    assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.pv.len() >= ne && elems.filled.len() >= ne);
     acc.par_iter_mut().enumerate().for_each(|(t, a)| {
         a.force[a.force_nodes.range()].fill(Vector::<D>::zeros());
+        assert!(a.force.len() >= nn);
         let mut touched = Span::EMPTY;
-        let size = n.div_ceil(k.max(1));
-        let block = (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n);
-        for e in block {
-            if let Some(f) = element_force(mesh, water, rule, elems, velocity, e) {
-                let nodes = mesh.element_nodes(e);
-                for (kk, fk) in f.iter().enumerate().take(D + 1) {
-                    a.force[nodes[kk]] += fk;
-                }
-                // The first node of an element is its lowest index, the last its highest.
-                touched.cover(nodes[0], nodes[D]);
+        for e in (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n) {
+            let vol = elems.volume[e];
+            if vol <= 0.0 {
+                continue;
             }
+            // SAFETY: `e` is an element slot of `mesh`; `velocity` and the
+            // force buffer cover its nodes (asserted above).
+            let (nodes, _) = unsafe { mesh.element_unchecked(e) };
+            let grads = mesh.element_grads(e);
+            let l = if water.mu > 0.0 {
+                let mut l = SMatrix::<f64, D, D>::zeros();
+                for j in 0..=D {
+                    // SAFETY: as above.
+                    l += unsafe { velocity.get_unchecked(nodes[j]) } * grads[j].transpose();
+                }
+                Some(l)
+            } else {
+                None
+            };
+            let f = element_force(water, rule.weight(elems, e), elems.pv[e] / vol, l.as_ref(), grads);
+            for j in 0..=D {
+                // SAFETY: as above.
+                *unsafe { a.force.get_unchecked_mut(nodes[j]) } += f[j];
+            }
+            touched.cover(e, e);
         }
-        a.force_nodes = touched;
+        a.force_nodes = Span::nodes_of(touched, mesh);
     });
     let span = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.force_nodes));
-    reduce_add(force, span, acc, |a| &a.force);
+    reduce_add(force, span, acc, |a, i| a.force[i]);
 }
 
-/// Nodal forces `−Bᵀ σ w` of element `e` (first `D+1` used), `None` when it
-/// holds no points.
-#[inline]
+/// Nodal forces `−Bᵀ σ w` of an element (first `D+1` used) with integration
+/// weight `w`, mean point pressure `p` and velocity gradient `l` (none when
+/// the fluid is inviscid: no viscous stress to compute).
+#[inline(always)]
 fn element_force<const D: usize>(
-    mesh: &GridMesh<D>,
     water: &Water,
-    rule: &IntegrationRule,
-    elems: &Elements,
-    velocity: &[Vector<D>],
-    e: usize,
-) -> Option<[Vector<D>; MAX_NODES]> {
-    let vol = elems.volume[e];
-    if vol <= 0.0 {
-        return None;
-    }
-    let w = rule.weight(elems, e);
-    let p_mean = elems.pv[e] / vol;
-    let mut sigma = SMatrix::<f64, D, D>::zeros();
-    if water.mu > 0.0 {
-        sigma = water.viscous_stress(&velocity_gradient(mesh, e, velocity));
-    }
-    for d in 0..D {
-        sigma[(d, d)] -= p_mean;
-    }
-    let grads = mesh.grads(e % simplices_per_cell(D));
+    w: f64,
+    p: f64,
+    l: Option<&SMatrix<f64, D, D>>,
+    grads: &[Vector<D>; MAX_NODES],
+) -> [Vector<D>; MAX_NODES] {
     let mut f = [Vector::<D>::zeros(); MAX_NODES];
-    for k in 0..=D {
-        f[k] = -(sigma * grads[k] * w);
+    match l {
+        Some(l) => {
+            let mut sigma = water.viscous_stress(l);
+            for d in 0..D {
+                sigma[(d, d)] -= p;
+            }
+            for j in 0..=D {
+                f[j] = -(sigma * grads[j] * w);
+            }
+        }
+        // σ = −p I: the force is p w ∇N.
+        None => {
+            for j in 0..=D {
+                f[j] = grads[j] * (p * w);
+            }
+        }
     }
-    Some(f)
+    f
 }
 
 #[cfg(test)]

@@ -84,6 +84,11 @@ pub struct GridMesh<const D: usize> {
     node_stride: [usize; D],
     kinds: Vec<CellKind>,
     types: Vec<SimplexType<D>>,
+    /// Node offsets of every simplex type, in a fixed-size table so that the
+    /// element passes index it without a bounds check (`e % D!` < 6).
+    offsets: [[u32; MAX_NODES]; 6],
+    /// Shape gradients of every simplex type, fixed-size for the same reason.
+    grads: [[Vector<D>; MAX_NODES]; 6],
     /// `cells` as floats, the bounds of point location.
     cells_f: [f64; D],
     /// First node of every cell, precomputed: element passes would otherwise
@@ -91,7 +96,7 @@ pub struct GridMesh<const D: usize> {
     base_nodes: Vec<u32>,
     /// Simplex type by the pattern of pairwise comparisons of the local
     /// coordinates (see [`order_code`]); patterns no point can produce map to 0.
-    type_by_order: Vec<u8>,
+    type_by_order: [u8; 8],
 }
 
 /// Cell index `⌊r⌋` along one axis of `cells` cells (as a float), `None`
@@ -165,6 +170,28 @@ fn order_code<const D: usize>(xi: &[f64; D]) -> usize {
     code
 }
 
+/// `xi` sorted into decreasing order by a sorting network (at most three
+/// compare-exchanges for `D ≤ 3`): the simplex's barycentric weights are the
+/// gaps between these values, read without looking up the axis order.
+#[inline(always)]
+fn sorted_decreasing<const D: usize>(mut s: [f64; D]) -> [f64; D] {
+    #[inline(always)]
+    fn exchange<const D: usize>(s: &mut [f64; D], i: usize, j: usize) {
+        let (a, b) = (s[i], s[j]);
+        // Plain comparisons (not `f64::max`): the values are finite here.
+        s[i] = if a > b { a } else { b };
+        s[j] = if a > b { b } else { a };
+    }
+    if D >= 2 {
+        exchange(&mut s, 0, 1);
+    }
+    if D >= 3 {
+        exchange(&mut s, 1, 2);
+        exchange(&mut s, 0, 1);
+    }
+    s
+}
+
 /// The comparison pattern [`order_code`] gives for points whose axis order is `perm`.
 fn order_code_of_perm<const D: usize>(perm: &[usize; D]) -> usize {
     let pos = |a: usize| perm.iter().position(|&p| p == a).expect("a permutation");
@@ -211,9 +238,16 @@ impl<const D: usize> GridMesh<D> {
                 SimplexType { perm, node_offsets, grads }
             })
             .collect::<Vec<SimplexType<D>>>();
-        let mut type_by_order = vec![0u8; 1 << (D * (D - 1) / 2)];
+        // At most three pairs (D ≤ 3), so eight patterns.
+        let mut type_by_order = [0u8; 8];
         for (s, t) in types.iter().enumerate() {
             type_by_order[order_code_of_perm(&t.perm)] = s as u8;
+        }
+        let mut offsets = [[0u32; MAX_NODES]; 6];
+        let mut grads = [[Vector::<D>::zeros(); MAX_NODES]; 6];
+        for (s, t) in types.iter().enumerate() {
+            offsets[s] = t.node_offsets.map(|o| o as u32);
+            grads[s] = t.grads;
         }
         let cell_count: usize = cells.iter().product();
         assert!(cells.iter().all(|&c| c < i32::MAX as usize), "too many cells along an axis");
@@ -232,6 +266,8 @@ impl<const D: usize> GridMesh<D> {
             cells_f: cells.map(|c| c as f64),
             kinds: vec![CellKind::Absent; cell_count],
             types,
+            offsets,
+            grads,
             base_nodes,
             type_by_order,
         }
@@ -355,18 +391,19 @@ impl<const D: usize> GridMesh<D> {
             xi[d] = r - i as i32 as f64;
         }
         // The order of the axes by decreasing local coordinate names the simplex.
-        let stype = self.type_by_order[order_code(&xi)] as usize;
-        let t = &self.types[stype];
-        let perm = &t.perm;
+        let stype = self.type_by_order[order_code(&xi) & 7] as usize;
+        // The weights are the gaps between the sorted local coordinates.
+        let s = sorted_decreasing(xi);
         let mut weights = [0.0; MAX_NODES];
-        weights[0] = 1.0 - xi[perm[0]];
+        weights[0] = 1.0 - s[0];
         for k in 1..D {
-            weights[k] = xi[perm[k - 1]] - xi[perm[k]];
+            weights[k] = s[k - 1] - s[k];
         }
-        weights[D] = xi[perm[D - 1]];
+        weights[D] = s[D - 1];
+        let off = &self.offsets[stype];
         let mut nodes = [0; MAX_NODES];
         for k in 0..=D {
-            nodes[k] = base + t.node_offsets[k];
+            nodes[k] = base + off[k] as usize;
         }
         Some(Location { cell: c, elem: c * simplices_per_cell(D) + stype, stype, nodes, weights })
     }
@@ -377,18 +414,55 @@ impl<const D: usize> GridMesh<D> {
         &self.types[stype].grads
     }
 
+    /// Shape function gradients of element `e` (first `D+1` used).
+    #[inline]
+    pub fn element_grads(&self, e: usize) -> &[Vector<D>; MAX_NODES] {
+        &self.grads[e % simplices_per_cell(D)]
+    }
+
     /// Nodes of element `e` (first `D+1` used).
     #[inline]
     pub fn element_nodes(&self, e: usize) -> [usize; MAX_NODES] {
         let ns = simplices_per_cell(D);
         let (c, s) = (e / ns, e % ns);
         let base = self.cell_base_node(c);
-        let t = &self.types[s];
+        let off = &self.offsets[s];
         let mut out = [0; MAX_NODES];
         for k in 0..=D {
-            out[k] = base + t.node_offsets[k];
+            out[k] = base + off[k] as usize;
         }
         out
+    }
+
+    /// [`GridMesh::element_nodes`] and the kind of the element's cell, without
+    /// bounds checks, for the point passes.
+    ///
+    /// # Safety
+    /// `e < self.element_slots()`.
+    #[inline(always)]
+    pub(crate) unsafe fn element_unchecked(&self, e: usize) -> ([usize; MAX_NODES], CellKind) {
+        let ns = simplices_per_cell(D);
+        let (c, s) = (e / ns, e % ns);
+        debug_assert!(c < self.kinds.len());
+        // SAFETY: `c < cell_count` as `e < cell_count * ns`; both tables have one entry per cell.
+        let (base, kind) = unsafe { (*self.base_nodes.get_unchecked(c) as usize, *self.kinds.get_unchecked(c)) };
+        let off = &self.offsets[s];
+        let mut out = [0; MAX_NODES];
+        for k in 0..=D {
+            out[k] = base + off[k] as usize;
+        }
+        (out, kind)
+    }
+
+    /// The lowest and highest node of the elements `first..=last`: the lower
+    /// corner of `first`'s cell and the upper corner of `last`'s (node ids
+    /// grow with cell ids, so every node of the elements in between lies in
+    /// this range).
+    #[inline]
+    pub fn node_range_of_elements(&self, first: usize, last: usize) -> (usize, usize) {
+        let ns = simplices_per_cell(D);
+        let top: usize = self.node_stride.iter().sum();
+        (self.cell_base_node(first / ns), self.cell_base_node(last / ns) + top)
     }
 
     /// Local (unit-cell) vertex coordinates of simplex type `s`.

@@ -18,7 +18,7 @@ use crate::scene::{InitialStress, OutflowPressure, Scene};
 use crate::smoothing::{strain_increments, SmoothingScratch};
 use crate::stages::{Stage, StageClock, StageTimes};
 use crate::timestep::{StepLimit, TimeStepper};
-use crate::transfer::{self, Accum, Elements, Grid, PositionInputs};
+use crate::transfer::{self, Accum, Elements, Grid, Locations, PositionInputs};
 
 /// Samples a windowed metric takes over its window.
 const METRIC_SAMPLES: usize = 21;
@@ -107,6 +107,11 @@ pub struct Simulation<const D: usize> {
     stepper: TimeStepper,
     bounds: Boundaries<D>,
     particles: Particles<D>,
+    /// Where each point was last located (kept by the position pass).
+    locs: Locations,
+    /// True when the scatter buffers hold the mapping of the current points
+    /// (the position pass did it); false after points were added or reordered.
+    mapped: bool,
     grid: Grid<D>,
     elems: Elements,
     acc: Vec<Accum<D>>,
@@ -222,6 +227,8 @@ impl<const D: usize> Simulation<D> {
             outlet,
             stepper,
             bounds,
+            locs: Locations::with_capacity(particles.x.capacity()),
+            mapped: false,
             particles,
             grid: Grid::new(nodes),
             elems: Elements::new(slots),
@@ -342,7 +349,10 @@ impl<const D: usize> Simulation<D> {
         let mut clock = StageClock::start(&self.stage_times);
 
         // 1. Map point mass, momentum and volume to the nodes; element sums.
-        transfer::map_to_grid(mesh, &self.water, &self.particles, &mut self.acc, &mut self.grid, &mut self.elems);
+        if !self.mapped {
+            transfer::map_to_grid(mesh, &self.water, &self.particles, &mut self.locs, &mut self.acc);
+        }
+        transfer::reduce_mapping(&self.acc, &mut self.grid, &mut self.elems);
         classify(
             mesh,
             &self.rule,
@@ -395,9 +405,8 @@ impl<const D: usize> Simulation<D> {
         transfer::update_velocities(
             mesh,
             &mut self.particles,
+            &self.locs,
             &self.grid.accel,
-            &self.elems,
-            self.scene.integration.pressure_smoothing,
             dt,
             &mut self.acc,
             &mut self.grid.momentum,
@@ -416,10 +425,13 @@ impl<const D: usize> Simulation<D> {
             &mut self.elems,
             &mut self.smoothing,
         );
+        let smooth_pressure = self.scene.integration.pressure_smoothing;
+        transfer::element_densities(&self.water, smooth_pressure, &mut self.elems);
         clock.lap(&mut self.stage_times, Stage::Smoothing);
 
         // 5, 7, 8. Positions x += Δt Σ N v; density ρ /= (1 + Δε_vol) and with it
-        //          the pressure; free-surface and cavitation rules.
+        //          the pressure; free-surface and cavitation rules; and step 1
+        //          of the next step, mapping at the new positions.
         let inputs = PositionInputs {
             mesh,
             water: &self.water,
@@ -427,10 +439,12 @@ impl<const D: usize> Simulation<D> {
             node_volume: &self.grid.volume,
             full_volume: &nodes.full_volume,
             elems: &self.elems,
+            smooth_pressure,
             free_surface_fill: self.scene.material.free_surface_fill,
             dt,
         };
-        let st = transfer::update_positions(&inputs, &mut self.particles, &mut self.flags);
+        let st = transfer::move_points(&inputs, &mut self.particles, &mut self.locs, &mut self.flags, &mut self.acc);
+        self.mapped = true;
         clock.lap(&mut self.stage_times, Stage::PositionUpdate);
 
         // Stability monitor: stop before reporting garbage.
@@ -450,6 +464,8 @@ impl<const D: usize> Simulation<D> {
                 }
             }
             self.particles.retain_unflagged(&self.flags);
+            // Flagged points were not mapped: the buffers still match.
+            self.locs.retain_unflagged(&self.flags);
         }
         // Inflow: new batches once the last one has travelled a cell.
         let before = self.particles.len();
@@ -459,13 +475,14 @@ impl<const D: usize> Simulation<D> {
         let sort_every = self.scene.integration.sort_interval as u64;
         if (sort_every > 0 && self.steps.is_multiple_of(sort_every)) || self.particles.len() != before {
             self.particles.sort_by_cell(mesh, &mut self.sort);
+            self.mapped = false;
         }
 
         let s = &mut self.stats;
-        self.max_speed = st.max_speed2.0.sqrt();
+        self.max_speed = st.max_speed2.sqrt();
         s.max_speed = s.max_speed.max(self.max_speed);
-        s.min_density = s.min_density.min(st.min_density.0);
-        s.max_density = s.max_density.max(st.max_density.0);
+        s.min_density = s.min_density.min(st.min_density);
+        s.max_density = s.max_density.max(st.max_density);
         s.dt_min = s.dt_min.min(dt);
         s.dt_max = s.dt_max.max(dt);
         s.dt_sum += dt;
@@ -476,25 +493,29 @@ impl<const D: usize> Simulation<D> {
         Ok(())
     }
 
+    /// The stability monitor. The pass kept only extremes and counts; the
+    /// offending point is looked up here, in the step that fails.
     fn check(&self, st: &transfer::PassStats) -> Result<(), SolverError> {
+        let p = &self.particles;
         let fail = |i: usize, what: String| {
-            let position = self
-                .particles
-                .x
-                .get(i)
-                .map(|x| format!("({})", x.iter().map(|c| format!("{c:.4}")).collect::<Vec<_>>().join(", ")))
-                .unwrap_or_default();
+            let position =
+                p.x.get(i)
+                    .map(|x| format!("({})", x.iter().map(|c| format!("{c:.4}")).collect::<Vec<_>>().join(", ")))
+                    .unwrap_or_default();
             Err(SolverError::Unstable { step: self.steps, time: self.time, point: i, position, what })
         };
-        if let Some(i) = st.non_finite {
+        // First point for which `pred` holds.
+        let first = |pred: &dyn Fn(usize) -> bool| (0..p.len()).find(|&i| pred(i)).unwrap_or(0);
+        if st.non_finite > 0 {
+            let i = first(&|i| !(p.v[i].norm_squared() + p.density[i] + p.x[i].sum()).is_finite());
             return fail(i, "non-finite position, velocity or density (NaN or infinity)".into());
         }
         let c = self.water.wave_speed();
         let limit = self.scene.stability.max_mach * c;
-        let speed = st.max_speed2.0.sqrt();
+        let speed = st.max_speed2.sqrt();
         if speed > limit {
             return fail(
-                st.max_speed2.1,
+                first(&|i| p.v[i].norm_squared() == st.max_speed2),
                 format!(
                     "speed {speed:.3} m/s exceeds stability.max_mach × c = {:.3} × {c:.3} m/s",
                     self.scene.stability.max_mach
@@ -503,20 +524,23 @@ impl<const D: usize> Simulation<D> {
         }
         let band = &self.scene.stability.density_band;
         let rho0 = self.water.rho0;
-        if st.max_density.0 > band[1] * rho0 {
+        if st.max_density > band[1] * rho0 {
             return fail(
-                st.max_density.1,
-                format!("density {:.3} kg/m³ above stability.density_band {:.3} × ρ0", st.max_density.0, band[1]),
+                first(&|i| p.density[i] == st.max_density),
+                format!("density {:.3} kg/m³ above stability.density_band {:.3} × ρ0", st.max_density, band[1]),
             );
         }
-        if st.min_density.0 < band[0] * rho0 {
+        if st.min_density < band[0] * rho0 {
             return fail(
-                st.min_density.1,
-                format!("density {:.3} kg/m³ below stability.density_band {:.3} × ρ0", st.min_density.0, band[0]),
+                first(&|i| p.density[i] == st.min_density),
+                format!("density {:.3} kg/m³ below stability.density_band {:.3} × ρ0", st.min_density, band[0]),
             );
         }
-        if let Some(i) = st.escaped {
-            return fail(i, "left the mesh where there is no outflow".into());
+        if st.escaped > 0 {
+            return fail(
+                first(&|i| self.flags[i] == transfer::FLAG_ESCAPED),
+                "left the mesh where there is no outflow".into(),
+            );
         }
         Ok(())
     }

@@ -11,17 +11,15 @@
 
 use rayon::prelude::*;
 
-use crate::integration::velocity_gradient;
 use crate::mesh::{GridMesh, Vector};
 use crate::transfer::{zero_outside, Elements, Span};
 
-/// Node-sized scratch for the smoothing average: the summed node values, and
-/// one pair of scatter buffers per thread (zero outside their spans).
+/// Node-sized scratch for the smoothing average: the node means, and one
+/// pair of scatter buffers per thread (zero outside their spans).
 #[derive(Debug, Clone)]
 pub struct SmoothingScratch {
     sum: Vec<f64>,
-    weight: Vec<f64>,
-    /// Nodes of `sum` and `weight` written last step.
+    /// Nodes of `sum` written last step.
     summed: Span,
     threads: Vec<NodeSums>,
     /// Element slots of `strain` written last step.
@@ -42,7 +40,6 @@ impl SmoothingScratch {
         let threads = rayon::current_num_threads().max(1);
         SmoothingScratch {
             sum: vec![0.0; nodes],
-            weight: vec![0.0; nodes],
             summed: Span::EMPTY,
             threads: (0..threads)
                 .map(|_| NodeSums { sum: vec![0.0; nodes], weight: vec![0.0; nodes], nodes: Span::EMPTY })
@@ -56,6 +53,9 @@ impl SmoothingScratch {
 /// `smooth` holds a weight β, replaces the values of filled elements by
 /// β × smoothed + (1 − β) × own. Only the active element slots
 /// ([`Elements::active`]) are visited; `strain` is zero outside them.
+///
+/// Three passes: element values (scattering the filled ones to their nodes
+/// on the way), node means, and the smoothed element values.
 pub fn strain_increments<const D: usize>(
     mesh: &GridMesh<D>,
     velocity: &[Vector<D>],
@@ -65,82 +65,89 @@ pub fn strain_increments<const D: usize>(
     scratch: &mut SmoothingScratch,
 ) {
     let active = elems.active;
-    let lo = active.range().start;
+    let r = active.range();
+    let (lo, n) = (r.start, r.len());
     zero_outside(&mut elems.strain, scratch.strained, active, 0.0);
     scratch.strained = active;
-    let volume = &elems.volume;
-    elems.strain[active.range()].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, s)| {
-        let e = lo + i;
-        *s = if volume[e] > 0.0 { velocity_gradient(mesh, e, velocity).trace() * dt } else { 0.0 };
-    });
-    let Some(beta) = smooth else { return };
-    node_averages(mesh, elems, scratch);
-    let (sum, weight) = (&scratch.sum, &scratch.weight);
-    let filled = &elems.filled;
-    elems.strain[active.range()].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, s)| {
-        let e = lo + i;
-        if !filled[e] {
-            return;
-        }
-        let nodes = mesh.element_nodes(e);
-        let mut acc = 0.0;
-        for &n in &nodes[..=D] {
-            acc += sum[n] / weight[n];
-        }
-        *s = beta * acc / (D as f64 + 1.0) + (1.0 - beta) * *s;
-    });
-}
-
-/// Volume-weighted sums of the filled elements' strain increments at their
-/// nodes, into `scratch.sum` and `scratch.weight`: each thread scatters one
-/// contiguous block of the active elements, then the blocks are added.
-fn node_averages<const D: usize>(mesh: &GridMesh<D>, elems: &Elements, scratch: &mut SmoothingScratch) {
-    let active = elems.active.range();
-    let (lo, n) = (active.start, active.len());
+    assert!(velocity.len() >= mesh.node_count() && elems.volume.len() >= mesh.element_slots());
     let k = scratch.threads.len();
+    let size = n.div_ceil(k).max(1);
     // Every element has the same volume on this mesh, so the volume weights are
     // equal; they are kept explicit for an unstructured mesh.
     let ve = mesh.element_volume();
-    scratch.threads.par_iter_mut().enumerate().for_each(|(t, b)| {
+    let (volume, filled) = (&elems.volume, &elems.filled);
+    // Buffers that get no chunk (fewer elements than threads) must not keep last step's sums.
+    for b in scratch.threads.iter_mut().skip(n.div_ceil(size)) {
         b.sum[b.nodes.range()].fill(0.0);
         b.weight[b.nodes.range()].fill(0.0);
-        let mut touched = Span::EMPTY;
-        let size = n.div_ceil(k);
-        for e in (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n) {
-            if !elems.filled[e] {
-                continue;
+        b.nodes = Span::EMPTY;
+    }
+    elems.strain[r.clone()].par_chunks_mut(size).zip(scratch.threads.par_iter_mut()).enumerate().for_each(
+        |(t, (strain, b))| {
+            b.sum[b.nodes.range()].fill(0.0);
+            b.weight[b.nodes.range()].fill(0.0);
+            let mut touched = Span::EMPTY;
+            let (sum, weight) = (&mut b.sum[..], &mut b.weight[..]);
+            for (i, s) in strain.iter_mut().enumerate() {
+                let e = lo + t * size + i;
+                if volume[e] <= 0.0 {
+                    *s = 0.0;
+                    continue;
+                }
+                // SAFETY: `e` is an active element slot of `mesh` and `velocity` covers its nodes (asserted above).
+                let (nodes, _) = unsafe { mesh.element_unchecked(e) };
+                let grads = mesh.element_grads(e);
+                let mut div = 0.0;
+                for j in 0..=D {
+                    // SAFETY: as above.
+                    div += unsafe { velocity.get_unchecked(nodes[j]) }.dot(&grads[j]);
+                }
+                *s = div * dt;
+                if smooth.is_some() && filled[e] {
+                    for &nd in &nodes[..=D] {
+                        sum[nd] += ve * *s;
+                        weight[nd] += ve;
+                    }
+                    touched.cover(e, e);
+                }
             }
-            let nodes = mesh.element_nodes(e);
-            for &nd in &nodes[..=D] {
-                b.sum[nd] += ve * elems.strain[e];
-                b.weight[nd] += ve;
+            b.nodes = Span::nodes_of(touched, mesh);
+        },
+    );
+    let Some(beta) = smooth else { return };
+    node_means(scratch);
+    let mean = &scratch.sum;
+    let inv = 1.0 / (D as f64 + 1.0);
+    elems.strain[r].par_iter_mut().zip(filled[lo..lo + n].par_iter()).enumerate().with_min_len(4096).for_each(
+        |(i, (s, &f))| {
+            if f {
+                let nodes = mesh.element_nodes(lo + i);
+                let acc: f64 = nodes[..=D].iter().map(|&nd| mean[nd]).sum();
+                *s = beta * acc * inv + (1.0 - beta) * *s;
             }
-            touched.cover(nodes[0], nodes[D]);
-        }
-        b.nodes = touched;
-    });
+        },
+    );
+}
+
+/// Sums the threads' node buffers and leaves in `scratch.sum` the
+/// volume-weighted mean of the filled elements' values at each node they
+/// touch (zero elsewhere).
+fn node_means(scratch: &mut SmoothingScratch) {
     let span = scratch.threads.iter().fold(Span::EMPTY, |s, b| s.union(b.nodes));
     zero_outside(&mut scratch.sum, scratch.summed, span, 0.0);
-    zero_outside(&mut scratch.weight, scratch.summed, span, 0.0);
     scratch.summed = span;
-    let (first, rest) = scratch.threads.split_first().expect("at least one buffer");
     let r = span.range();
     let lo = r.start;
-    scratch.sum[r.clone()]
-        .par_iter_mut()
-        .zip(scratch.weight[r].par_iter_mut())
-        .enumerate()
-        .with_min_len(4096)
-        .for_each(|(i, (s, w))| {
-            let i = lo + i;
-            let (mut a, mut b) = (first.sum[i], first.weight[i]);
-            for o in rest {
-                a += o.sum[i];
-                b += o.weight[i];
-            }
-            *s = a;
-            *w = b;
-        });
+    let threads = &scratch.threads;
+    scratch.sum[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, m)| {
+        let i = lo + i;
+        let (mut a, mut w) = (0.0, 0.0);
+        for b in threads {
+            a += b.sum[i];
+            w += b.weight[i];
+        }
+        *m = if w > 0.0 { a / w } else { 0.0 };
+    });
 }
 
 #[cfg(test)]

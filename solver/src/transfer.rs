@@ -1,29 +1,32 @@
-//! Point ↔ grid transfers: the three passes over the points of one step.
+//! Point ↔ grid transfers: the passes over the points of one step.
 //!
-//! * [`map_to_grid`] (step 1): point mass, momentum and volume to the nodes
-//!   with the linear shape functions; point volume, mass and pressure·volume
-//!   summed per element for the integration and smoothing that follow.
+//! * [`move_points`] (steps 5–8, then step 1 of the next step):
+//!   `x += Δt Σ N v`, density from the (smoothed) volumetric strain increment
+//!   of the element, free-surface and cavitation rules, where each point ends
+//!   up; then, at the new position, point mass, momentum and volume to the
+//!   nodes with the linear shape functions, and point volume, mass and
+//!   pressure·volume summed per element for the next step's integration and
+//!   smoothing. Fusing the two saves a pass over the points and a location.
+//! * [`map_to_grid`] (step 1 from scratch): the same mapping, for the first
+//!   step and after points were added or reordered.
 //! * [`update_velocities`] (steps 4–5): `v += Δt Σ N a`, then the updated
 //!   momentum is mapped again so the nodal velocities that move the points
 //!   come from it (modified update-stress-last).
-//! * [`update_positions`] (steps 5–8): `x += Δt Σ N v`, density from the
-//!   (smoothed) volumetric strain increment of the element, free-surface and
-//!   cavitation rules, and where each point ends up.
 //!
 //! Each pass splits the points into as many contiguous chunks as there are
 //! accumulation buffers (one per thread) and scatters into its own buffer;
-//! the buffers are then summed. Points are kept sorted by cell
-//! ([`crate::particles::Particles::sort_by_cell`]), so a chunk touches a
-//! compact band of nodes; each buffer records that band ([`Span`]), and
-//! clearing and summing cost the band, not the whole grid. The points are
-//! located afresh in each pass: storing the location (element and weights)
-//! was measured and cost as much as it saved. Nothing here allocates once
-//! the buffers exist.
+//! [`reduce_mapping`] and the velocity pass then sum the buffers. Points are
+//! kept sorted by cell ([`crate::particles::Particles::sort_by_cell`]), so a
+//! chunk touches a compact band of nodes; each buffer records that band
+//! ([`Span`]), and clearing and summing cost the band, not the whole grid.
+//! A point is located once per step, where the position pass leaves it, and
+//! the location is kept ([`Locations`]) for the mapping, velocity and
+//! position passes that follow. Nothing here allocates once the buffers exist.
 
 use rayon::prelude::*;
 
 use crate::constitutive::Water;
-use crate::mesh::{CellKind, GridMesh, Location, Vector};
+use crate::mesh::{CellKind, GridMesh, Location, Vector, MAX_NODES};
 use crate::particles::Particles;
 
 /// A half-open index range `lo..hi` of a buffer that has been written; it
@@ -57,6 +60,16 @@ impl Span {
     pub fn union(self, other: Span) -> Span {
         Span { lo: self.lo.min(other.lo), hi: self.hi.max(other.hi) }
     }
+    /// The nodes of the elements in `elems` (see [`GridMesh::node_range_of_elements`]).
+    #[inline]
+    pub fn nodes_of<const D: usize>(elems: Span, mesh: &GridMesh<D>) -> Span {
+        if elems.lo < elems.hi {
+            let (lo, hi) = mesh.node_range_of_elements(elems.lo, elems.hi - 1);
+            Span { lo, hi: hi + 1 }
+        } else {
+            Span::EMPTY
+        }
+    }
     /// The indices, empty for an empty span.
     #[inline]
     pub fn range(self) -> std::ops::Range<usize> {
@@ -68,20 +81,46 @@ impl Span {
     }
 }
 
+/// What one thread's points mapped to one node, kept together so that a
+/// point's scatter touches one place per node.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct NodeSum<const D: usize> {
+    mass: f64,
+    volume: f64,
+    /// The mapped momentum, and in the velocity pass the remapped one.
+    momentum: Vector<D>,
+}
+
+impl<const D: usize> NodeSum<D> {
+    const ZERO: Self = NodeSum {
+        mass: 0.0,
+        volume: 0.0,
+        momentum: Vector::<D>::from_array_storage(nalgebra::ArrayStorage([[0.0; D]; 1])),
+    };
+}
+
+/// What one thread's points mapped to one element: Σ V, Σ m, Σ V p.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ElemSum {
+    volume: f64,
+    mass: f64,
+    pv: f64,
+}
+
+impl ElemSum {
+    const ZERO: Self = ElemSum { volume: 0.0, mass: 0.0, pv: 0.0 };
+}
+
 /// One thread's scatter targets. Every buffer is zero outside the span
 /// recorded for it, so clearing and summing cost the part of the grid the
 /// thread's points touch, not the whole grid.
 #[derive(Debug, Clone)]
 pub struct Accum<const D: usize> {
-    mass: Vec<f64>,
-    momentum: Vec<Vector<D>>,
-    volume: Vec<f64>,
-    /// Nodes written in `mass`, `momentum`, `volume`.
+    node: Vec<NodeSum<D>>,
+    /// Nodes written in `node`.
     nodes: Span,
-    e_volume: Vec<f64>,
-    e_mass: Vec<f64>,
-    e_pv: Vec<f64>,
-    /// Element slots written in `e_volume`, `e_mass`, `e_pv`.
+    elem: Vec<ElemSum>,
+    /// Element slots written in `elem`.
     elems: Span,
     /// Internal force scatter target ([`crate::integration::internal_force`]).
     pub(crate) force: Vec<Vector<D>>,
@@ -93,13 +132,9 @@ impl<const D: usize> Accum<D> {
     /// Buffers sized for `nodes` nodes and `elements` element slots.
     pub fn new(nodes: usize, elements: usize) -> Self {
         Accum {
-            mass: vec![0.0; nodes],
-            momentum: vec![Vector::<D>::zeros(); nodes],
-            volume: vec![0.0; nodes],
+            node: vec![NodeSum::ZERO; nodes],
             nodes: Span::EMPTY,
-            e_volume: vec![0.0; elements],
-            e_mass: vec![0.0; elements],
-            e_pv: vec![0.0; elements],
+            elem: vec![ElemSum::ZERO; elements],
             elems: Span::EMPTY,
             force: vec![Vector::<D>::zeros(); nodes],
             force_nodes: Span::EMPTY,
@@ -108,48 +143,36 @@ impl<const D: usize> Accum<D> {
 
     /// Zeroes the mapping buffers where they were written.
     fn clear_mapping(&mut self) {
-        let (n, e) = (self.nodes.range(), self.elems.range());
-        self.mass[n.clone()].fill(0.0);
-        self.momentum[n.clone()].fill(Vector::<D>::zeros());
-        self.volume[n].fill(0.0);
-        self.e_volume[e.clone()].fill(0.0);
-        self.e_mass[e.clone()].fill(0.0);
-        self.e_pv[e].fill(0.0);
+        self.node[self.nodes.range()].fill(NodeSum::ZERO);
+        self.elem[self.elems.range()].fill(ElemSum::ZERO);
         self.nodes = Span::EMPTY;
         self.elems = Span::EMPTY;
     }
 }
 
-/// Writes `Σ_t field(acc[t])` into `out` over `span`, which covers every
-/// buffer's written span (each buffer is zero outside its own), and zeroes
-/// what `out` held from `before` outside `span`. The sum runs in buffer order,
-/// as a plain loop over the buffers would.
+/// Writes `Σ_t get(acc[t], i)` into `out[i]` for `i` in `span`, which covers
+/// every buffer's written span (each buffer is zero outside its own), and
+/// zeroes what `out` held from `before` outside `span`. The sum runs in
+/// buffer order, as a plain loop over the buffers would.
 fn reduce<T, const D: usize>(
     out: &mut [T],
     before: Span,
     span: Span,
     acc: &[Accum<D>],
     zero: T,
-    field: impl Fn(&Accum<D>) -> &[T] + Sync,
+    get: impl Fn(&Accum<D>, usize) -> T + Sync,
 ) where
     T: Copy + Send + Sync + std::ops::Add<Output = T>,
 {
     zero_outside(out, before, span, zero);
     let r = span.range();
-    if r.is_empty() {
-        return;
-    }
-    let (first, rest) = acc.split_first().expect("at least one buffer");
-    if rest.is_empty() {
-        out[r.clone()].copy_from_slice(&field(first)[r]);
-        return;
-    }
     let lo = r.start;
+    let (first, rest) = acc.split_first().expect("at least one buffer");
     out[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, o)| {
         let i = lo + i;
-        let mut s = field(first)[i];
+        let mut s = get(first, i);
         for a in rest {
-            s = s + field(a)[i];
+            s = s + get(a, i);
         }
         *o = s;
     });
@@ -175,7 +198,7 @@ pub(crate) fn reduce_add<T, const D: usize>(
     out: &mut [T],
     span: Span,
     acc: &[Accum<D>],
-    field: impl Fn(&Accum<D>) -> &[T] + Sync,
+    get: impl Fn(&Accum<D>, usize) -> T + Sync,
 ) where
     T: Copy + Send + Sync + std::ops::Add<Output = T>,
 {
@@ -185,7 +208,7 @@ pub(crate) fn reduce_add<T, const D: usize>(
         let i = lo + i;
         let mut s = *o;
         for a in acc {
-            s = s + field(a)[i];
+            s = s + get(a, i);
         }
         *o = s;
     });
@@ -240,6 +263,10 @@ pub struct Elements {
     pub strain: Vec<f64>,
     /// Whether the element counts as filled this step (see [`crate::integration::classify`]).
     pub filled: Vec<bool>,
+    /// `1 / (1 + Δε_vol)`, the density factor of the step ([`element_densities`]).
+    pub compression: Vec<f64>,
+    /// New density of the points of a filled element under pressure smoothing.
+    pub smoothed_density: Vec<f64>,
     /// Element slots that can hold points this step (`volume`, `mass` and `pv`
     /// are zero outside).
     pub active: Span,
@@ -254,16 +281,115 @@ impl Elements {
             pv: vec![0.0; n],
             strain: vec![0.0; n],
             filled: vec![false; n],
+            compression: vec![1.0; n],
+            smoothed_density: vec![0.0; n],
             active: Span::full(n),
         }
     }
 }
 
-/// Contiguous chunk `t` of `k` over `n` items.
+/// Where every point was when it was last mapped: its element and its shape
+/// function values there.
+///
+/// The position pass has to locate each point at its new position anyway (to
+/// know where it went), so it keeps the result; the next step's velocity and
+/// position passes read it instead of locating again, and the mapping is done
+/// in the same pass ([`move_points`]). Only this module writes it, so every
+/// stored element id is one [`GridMesh::locate`] returned.
+#[derive(Debug, Clone, Default)]
+pub struct Locations {
+    elem: Vec<u32>,
+    weights: Vec<[f64; MAX_NODES]>,
+    /// Element slots of the mesh the points were located on: every id in
+    /// `elem` is below it.
+    slots: usize,
+}
+
+impl Locations {
+    /// Room for `capacity` points.
+    pub fn with_capacity(capacity: usize) -> Self {
+        Locations { elem: Vec::with_capacity(capacity), weights: Vec::with_capacity(capacity), slots: 0 }
+    }
+
+    /// Number of points located.
+    pub fn len(&self) -> usize {
+        self.elem.len()
+    }
+
+    /// True when no point is located.
+    pub fn is_empty(&self) -> bool {
+        self.elem.is_empty()
+    }
+
+    /// Element of point `i`.
+    pub fn element(&self, i: usize) -> usize {
+        self.elem[i] as usize
+    }
+
+    /// Keeps the locations whose flag is zero, in order, as
+    /// [`Particles::retain_unflagged`] keeps the points.
+    pub fn retain_unflagged(&mut self, flags: &[u8]) {
+        let mut w = 0;
+        for r in 0..self.elem.len() {
+            if flags[r] == 0 {
+                self.elem[w] = self.elem[r];
+                self.weights[w] = self.weights[r];
+                w += 1;
+            }
+        }
+        self.elem.truncate(w);
+        self.weights.truncate(w);
+    }
+
+    /// `n` locations on a mesh with `slots` element slots (new ones at element 0).
+    fn reset(&mut self, n: usize, slots: usize) {
+        assert!(slots > 0 && slots <= u32::MAX as usize, "element slots must fit a u32");
+        self.slots = slots;
+        self.elem.resize(n, 0);
+        self.weights.resize(n, [0.0; MAX_NODES]);
+    }
+
+    /// Panics unless these are the locations of `n` points on `mesh`: the
+    /// precondition of the unchecked indexing in the passes.
+    fn check<const D: usize>(&self, n: usize, mesh: &GridMesh<D>) {
+        assert!(self.elem.len() == n && self.weights.len() == n, "locations out of date");
+        assert!(self.slots == mesh.element_slots(), "locations from another mesh");
+    }
+}
+
+/// `&s[i]` without a bounds check.
+///
+/// The point passes index node and element fields by ids that come from
+/// [`GridMesh::locate`] or from [`Locations`] (checked to belong to the same
+/// mesh), so every id is below the mesh's node count or element slots, and
+/// each pass asserts once ([`covers`]) that the slices it indexes are that
+/// long. The per-access checks this leaves out were about a tenth of the
+/// instructions of a step.
+///
+/// # Safety
+/// `i < s.len()`.
+#[inline(always)]
+unsafe fn at<T>(s: &[T], i: usize) -> &T {
+    debug_assert!(i < s.len());
+    // SAFETY: the caller's contract.
+    unsafe { s.get_unchecked(i) }
+}
+
+/// `&mut s[i]` without a bounds check (see [`at`]).
+///
+/// # Safety
+/// `i < s.len()`.
+#[inline(always)]
+unsafe fn at_mut<T>(s: &mut [T], i: usize) -> &mut T {
+    debug_assert!(i < s.len());
+    // SAFETY: the caller's contract.
+    unsafe { s.get_unchecked_mut(i) }
+}
+
+/// Panics unless `s` has at least `n` entries (see [`at`]).
 #[inline]
-fn chunk(n: usize, k: usize, t: usize) -> std::ops::Range<usize> {
-    let size = n.div_ceil(k.max(1));
-    (t * size).min(n)..((t + 1) * size).min(n)
+fn covers<T>(s: &[T], n: usize, what: &str) {
+    assert!(s.len() >= n, "{what}: {} entries for {n}", s.len());
 }
 
 #[inline]
@@ -272,129 +398,200 @@ fn locate<const D: usize>(mesh: &GridMesh<D>, x: &Vector<D>) -> Location {
     mesh.locate(x).expect("material point outside the grid")
 }
 
-/// Step 1: maps points to nodes and sums them per element.
+/// Adds one point's mass, momentum and volume to the nodes of its element
+/// and its volume, mass and pressure·volume to the element sums.
+///
+/// # Safety
+/// The nodes are below `node.len()` and `e` below `elem.len()`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn scatter_point<const D: usize>(
+    node: &mut [NodeSum<D>],
+    elem: &mut [ElemSum],
+    nodes: &[usize; MAX_NODES],
+    w: &[f64; MAX_NODES],
+    e: usize,
+    m: f64,
+    vol: f64,
+    mv: Vector<D>,
+    pv: f64,
+    elem_span: &mut Span,
+) {
+    for j in 0..=D {
+        // SAFETY: the caller's contract.
+        let (s, wj) = (unsafe { at_mut(node, nodes[j]) }, w[j]);
+        s.mass += wj * m;
+        s.volume += wj * vol;
+        s.momentum += mv * wj;
+    }
+    elem_span.cover(e, e);
+    // SAFETY: the caller's contract.
+    let s = unsafe { at_mut(elem, e) };
+    s.volume += vol;
+    s.mass += m;
+    s.pv += pv;
+}
+
+/// Step 1 from scratch: locates every point, keeps its location, and maps it
+/// into the scatter buffers (cleared first). Needed at the start and after
+/// points were added or reordered; otherwise [`move_points`] has done this.
+/// [`reduce_mapping`] then sums the buffers.
 pub fn map_to_grid<const D: usize>(
     mesh: &GridMesh<D>,
     water: &Water,
     parts: &Particles<D>,
+    locs: &mut Locations,
     acc: &mut [Accum<D>],
-    grid: &mut Grid<D>,
-    elems: &mut Elements,
 ) {
     let n = parts.len();
+    locs.reset(n, mesh.element_slots());
     let k = acc.len();
-    acc.par_iter_mut().enumerate().for_each(|(t, a)| {
+    let size = n.div_ceil(k.max(1)).max(1);
+    for a in acc.iter_mut() {
         a.clear_mapping();
-        let (mut nodes, mut elements) = (Span::EMPTY, Span::EMPTY);
-        for i in chunk(n, k, t) {
-            let x = &parts.x[i];
-            let m = parts.mass[i];
-            let rho = parts.density[i];
-            let vol = m / rho;
-            let mv = parts.v[i] * m;
-            let loc = locate(mesh, x);
-            for j in 0..=D {
-                let (nd, w) = (loc.nodes[j], loc.weights[j]);
-                a.mass[nd] += w * m;
-                a.momentum[nd] += mv * w;
-                a.volume[nd] += w * vol;
+        covers(&a.node, mesh.node_count(), "node buffer");
+        covers(&a.elem, mesh.element_slots(), "element buffer");
+    }
+    locs.elem.par_chunks_mut(size).zip(locs.weights.par_chunks_mut(size)).zip(acc.par_iter_mut()).enumerate().for_each(
+        |(t, ((elem, weights), a))| {
+            let mut elements = Span::EMPTY;
+            let (node, esum) = (&mut a.node[..], &mut a.elem[..]);
+            let r = t * size..t * size + elem.len();
+            let points =
+                parts.x[r.clone()].iter().zip(&parts.v[r.clone()]).zip(&parts.mass[r.clone()]).zip(&parts.density[r]);
+            for ((le, lw), (((x, v), &m), &rho)) in elem.iter_mut().zip(weights.iter_mut()).zip(points) {
+                let loc = locate(mesh, x);
+                let vol = m / rho;
+                let pv = vol * water.pressure(rho);
+                // SAFETY: a location's nodes and element are ids of `mesh`, which the buffers cover.
+                unsafe {
+                    scatter_point(node, esum, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, pv, &mut elements)
+                };
+                *le = loc.elem as u32;
+                *lw = loc.weights;
             }
-            // The first node of an element is its lowest index, the last its highest.
-            nodes.cover(loc.nodes[0], loc.nodes[D]);
-            elements.cover(loc.elem, loc.elem);
-            a.e_volume[loc.elem] += vol;
-            a.e_mass[loc.elem] += m;
-            a.e_pv[loc.elem] += vol * water.pressure(rho);
-        }
-        a.nodes = nodes;
-        a.elems = elements;
-    });
+            a.nodes = Span::nodes_of(elements, mesh);
+            a.elems = elements;
+        },
+    );
+}
+
+/// Step 1, the sums: adds the scatter buffers into the nodal mass, momentum
+/// and volume and the element sums, and records the active spans.
+pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elems: &mut Elements) {
     let nodes = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
     let elements = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.elems));
     let zero = Vector::<D>::zeros();
-    reduce(&mut grid.mass, grid.active, nodes, acc, 0.0, |a| &a.mass);
-    reduce(&mut grid.momentum, grid.active, nodes, acc, zero, |a| &a.momentum);
-    reduce(&mut grid.volume, grid.active, nodes, acc, 0.0, |a| &a.volume);
-    reduce(&mut elems.volume, elems.active, elements, acc, 0.0, |a| &a.e_volume);
-    reduce(&mut elems.mass, elems.active, elements, acc, 0.0, |a| &a.e_mass);
-    reduce(&mut elems.pv, elems.active, elements, acc, 0.0, |a| &a.e_pv);
+    reduce(&mut grid.mass, grid.active, nodes, acc, 0.0, |a, i| a.node[i].mass);
+    reduce(&mut grid.momentum, grid.active, nodes, acc, zero, |a, i| a.node[i].momentum);
+    reduce(&mut grid.volume, grid.active, nodes, acc, 0.0, |a, i| a.node[i].volume);
+    reduce(&mut elems.volume, elems.active, elements, acc, 0.0, |a, i| a.elem[i].volume);
+    reduce(&mut elems.mass, elems.active, elements, acc, 0.0, |a, i| a.elem[i].mass);
+    reduce(&mut elems.pv, elems.active, elements, acc, 0.0, |a, i| a.elem[i].pv);
     grid.active = nodes;
     elems.active = elements;
 }
 
-/// Steps 4–5: updates point velocities from the nodal accelerations, applies
-/// pressure smoothing (points of a filled element take its mean density), and
-/// maps the updated momentum back to `grid.momentum`.
+/// Steps 4–5: updates point velocities from the nodal accelerations and maps
+/// the updated momentum back to `momentum` (the points have not moved since
+/// they were located). Pressure smoothing, which sets the density, is applied
+/// with the density update in [`move_points`].
 #[allow(clippy::too_many_arguments)]
 pub fn update_velocities<const D: usize>(
     mesh: &GridMesh<D>,
     parts: &mut Particles<D>,
+    locs: &Locations,
     accel: &[Vector<D>],
-    elems: &Elements,
-    smooth_pressure: bool,
     dt: f64,
     acc: &mut [Accum<D>],
     momentum: &mut [Vector<D>],
 ) {
     let n = parts.len();
+    locs.check(n, mesh);
+    covers(accel, mesh.node_count(), "accelerations");
     let k = acc.len();
     let size = n.div_ceil(k.max(1)).max(1);
-    let x = &parts.x;
-    let mass = &parts.mass;
     // Buffers that get no chunk (fewer points than buffers) must not keep
     // the mapping's momentum.
     let used = n.div_ceil(size).min(k);
     // `momentum` holds the mapping's sum over the buffers' spans.
     let before = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
+    let zero = Vector::<D>::zeros();
     for a in &mut acc[used..] {
-        a.momentum[a.nodes.range()].fill(Vector::<D>::zeros());
+        a.node[a.nodes.range()].iter_mut().for_each(|s| s.momentum = zero);
     }
-    parts.v.par_chunks_mut(size).zip(parts.density.par_chunks_mut(size)).zip(acc.par_iter_mut()).enumerate().for_each(
-        |(t, ((v, rho), a))| {
-            a.momentum[a.nodes.range()].fill(Vector::<D>::zeros());
-            let mut nodes = a.nodes;
-            let start = t * size;
-            for (i, (v, rho)) in v.iter_mut().zip(rho.iter_mut()).enumerate() {
-                let p = start + i;
-                let loc = locate(mesh, &x[p]);
-                let mut dv = Vector::<D>::zeros();
+    let (mass, elem, weights) = (&parts.mass, &locs.elem, &locs.weights);
+    parts.v.par_chunks_mut(size).zip(acc.par_iter_mut()).enumerate().for_each(|(t, (v, a))| {
+        a.node[a.nodes.range()].iter_mut().for_each(|s| s.momentum = zero);
+        let mut elements = Span::EMPTY;
+        covers(&a.node, mesh.node_count(), "node buffer");
+        let node = &mut a.node[..];
+        let r = t * size..t * size + v.len();
+        for (v, ((&m, &e), w)) in v.iter_mut().zip(mass[r.clone()].iter().zip(&elem[r.clone()]).zip(&weights[r])) {
+            let e = e as usize;
+            // SAFETY: `e` is an element of `mesh` (`locs.check`), its nodes are
+            // nodes of `mesh`, and `accel` and `node` cover them.
+            unsafe {
+                let (nd, _) = mesh.element_unchecked(e);
+                let mut dv = zero;
                 for j in 0..=D {
-                    dv += accel[loc.nodes[j]] * loc.weights[j];
+                    dv += at(accel, nd[j]) * w[j];
                 }
                 *v += dv * dt;
-                if smooth_pressure && elems.filled[loc.elem] {
-                    *rho = elems.mass[loc.elem] / elems.volume[loc.elem];
-                }
-                let mv = *v * mass[p];
+                let mv = *v * m;
                 for j in 0..=D {
-                    a.momentum[loc.nodes[j]] += mv * loc.weights[j];
+                    at_mut(node, nd[j]).momentum += mv * w[j];
                 }
-                nodes.cover(loc.nodes[0], loc.nodes[D]);
             }
-            // The points have not moved since the mapping, so this is the
-            // mapping's span; the union keeps the invariant if that changes.
-            a.nodes = nodes;
-        },
-    );
+            elements.cover(e, e);
+        }
+        // The points were mapped by this chunking or another one (points were
+        // removed since); the union covers every write either way.
+        a.nodes = a.nodes.union(Span::nodes_of(elements, mesh));
+    });
     let span = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
-    reduce(momentum, before, span, acc, Vector::<D>::zeros(), |a| &a.momentum);
+    reduce(momentum, before, span, acc, zero, |a, i| a.node[i].momentum);
+}
+
+/// The per-element part of the density update (step 7), computed once per
+/// element instead of once per point: the factor `1 / (1 + Δε_vol)` and, with
+/// pressure smoothing, the new density the points of a filled element share
+/// (the element's mean density, compressed, clamped at cavitation).
+pub fn element_densities(water: &Water, smooth_pressure: bool, elems: &mut Elements) {
+    let r = elems.active.range();
+    let (strain, mass, volume, filled) = (&elems.strain, &elems.mass, &elems.volume, &elems.filled);
+    let lo = r.start;
+    elems.compression[r.clone()]
+        .par_iter_mut()
+        .zip(elems.smoothed_density[r].par_iter_mut())
+        .enumerate()
+        .with_min_len(4096)
+        .for_each(|(i, (f, rho))| {
+            let e = lo + i;
+            *f = 1.0 / (1.0 + strain[e]);
+            if smooth_pressure && filled[e] {
+                *rho = (mass[e] / volume[e] * *f).max(water.rho_min);
+            }
+        });
 }
 
 /// What the position pass saw, for the stability monitor and the report.
+/// Only the extremes are kept: the monitor looks for the offending point
+/// itself, in the rare step that fails.
 #[derive(Debug, Clone, Copy)]
 pub struct PassStats {
-    /// Largest squared speed and its point.
-    pub max_speed2: (f64, usize),
-    /// Smallest density and its point.
-    pub min_density: (f64, usize),
-    /// Largest density and its point.
-    pub max_density: (f64, usize),
-    /// First point with a non-finite position, velocity or density.
-    pub non_finite: Option<usize>,
+    /// Largest squared speed.
+    pub max_speed2: f64,
+    /// Smallest density.
+    pub min_density: f64,
+    /// Largest density.
+    pub max_density: f64,
+    /// Points with a non-finite position, velocity or density.
+    pub non_finite: usize,
     /// Number of points flagged (removed by an outflow or outside the mesh).
     pub flagged: usize,
-    /// First point that left the mesh where no outflow is.
-    pub escaped: Option<usize>,
+    /// Points that left the mesh where no outflow is (flagged [`FLAG_ESCAPED`]).
+    pub escaped: usize,
     /// Points put back on a wall at a re-entrant corner.
     pub projected: usize,
 }
@@ -402,31 +599,23 @@ pub struct PassStats {
 impl PassStats {
     fn empty() -> Self {
         PassStats {
-            max_speed2: (0.0, usize::MAX),
-            min_density: (f64::INFINITY, usize::MAX),
-            max_density: (f64::NEG_INFINITY, usize::MAX),
-            non_finite: None,
+            max_speed2: 0.0,
+            min_density: f64::INFINITY,
+            max_density: f64::NEG_INFINITY,
+            non_finite: 0,
             flagged: 0,
-            escaped: None,
+            escaped: 0,
             projected: 0,
         }
     }
     fn merge(a: Self, b: Self) -> Self {
-        let pick_max = |x: (f64, usize), y: (f64, usize)| if y.0 > x.0 { y } else { x };
-        let pick_min = |x: (f64, usize), y: (f64, usize)| if y.0 < x.0 { y } else { x };
         PassStats {
-            max_speed2: pick_max(a.max_speed2, b.max_speed2),
-            min_density: pick_min(a.min_density, b.min_density),
-            max_density: pick_max(a.max_density, b.max_density),
-            non_finite: match (a.non_finite, b.non_finite) {
-                (Some(x), Some(y)) => Some(x.min(y)),
-                (x, y) => x.or(y),
-            },
+            max_speed2: a.max_speed2.max(b.max_speed2),
+            min_density: a.min_density.min(b.min_density),
+            max_density: a.max_density.max(b.max_density),
+            non_finite: a.non_finite + b.non_finite,
             flagged: a.flagged + b.flagged,
-            escaped: match (a.escaped, b.escaped) {
-                (Some(x), Some(y)) => Some(x.min(y)),
-                (x, y) => x.or(y),
-            },
+            escaped: a.escaped + b.escaped,
             projected: a.projected + b.projected,
         }
     }
@@ -447,78 +636,151 @@ pub struct PositionInputs<'a, const D: usize> {
     pub node_volume: &'a [f64],
     /// Full volume share of each node.
     pub full_volume: &'a [f64],
-    /// Element sums of the step (volume and strain increment).
+    /// Element sums of the step, with [`element_densities`] computed.
     pub elems: &'a Elements,
+    /// Whether the points of filled elements take the element's density.
+    pub smooth_pressure: bool,
     /// Fill ratio under which a point of a partly filled element is on the free surface.
     pub free_surface_fill: f64,
     /// Time step.
     pub dt: f64,
 }
 
-/// Steps 5–8: moves the points, updates density, applies the free-surface and
-/// cavitation rules, and flags points that entered an outflow (flag = outflow
-/// id + 1) or left the mesh ([`FLAG_ESCAPED`]).
-pub fn update_positions<const D: usize>(
+/// Steps 5–8, and step 1 of the next step: moves the points, updates their
+/// density (pressure smoothing, compression, free-surface and cavitation
+/// rules), flags points that entered an outflow (flag = outflow id + 1) or
+/// left the mesh ([`FLAG_ESCAPED`]), and maps every point that stays into
+/// the scatter buffers at its new location, which it keeps in `locs`.
+/// Flagged points are not mapped: they are removed before the next step.
+pub fn move_points<const D: usize>(
     inp: &PositionInputs<'_, D>,
     parts: &mut Particles<D>,
+    locs: &mut Locations,
     flags: &mut Vec<u8>,
+    acc: &mut [Accum<D>],
 ) -> PassStats {
     let n = parts.len();
+    let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
+    locs.check(n, mesh);
+    let (nn, ne) = (mesh.node_count(), mesh.element_slots());
+    covers(inp.velocity, nn, "velocities");
+    covers(inp.node_volume, nn, "node volumes");
+    covers(inp.full_volume, nn, "full node volumes");
+    covers(&elems.filled, ne, "filled elements");
+    covers(&elems.compression, ne, "element compression");
+    covers(&elems.smoothed_density, ne, "smoothed densities");
     flags.clear();
     flags.resize(n, 0);
-    let mesh = inp.mesh;
-    let v = &parts.v;
+    let k = acc.len();
+    let size = n.div_ceil(k.max(1)).max(1);
+    for a in acc.iter_mut() {
+        a.clear_mapping();
+        covers(&a.node, nn, "node buffer");
+        covers(&a.elem, ne, "element buffer");
+    }
+    let (velocity, filled, compression, smoothed) =
+        (inp.velocity, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
+    let (v, mass) = (&parts.v, &parts.mass);
     parts
         .x
-        .par_iter_mut()
-        .zip(parts.density.par_iter_mut())
-        .zip(flags.par_iter_mut())
+        .par_chunks_mut(size)
+        .zip(parts.density.par_chunks_mut(size))
+        .zip(locs.elem.par_chunks_mut(size))
+        .zip(locs.weights.par_chunks_mut(size))
+        .zip(flags.par_chunks_mut(size))
+        .zip(acc.par_iter_mut())
         .enumerate()
-        .with_min_len(2048)
-        .fold(PassStats::empty, |mut st, (i, ((x, rho), flag))| {
-            let loc = locate(mesh, x);
-            let mut vn = Vector::<D>::zeros();
-            for j in 0..=D {
-                vn += inp.velocity[loc.nodes[j]] * loc.weights[j];
-            }
-            let old = *x;
-            *x += vn * inp.dt;
-            let e = loc.elem;
-            let mut r = inp.water.compress(*rho, inp.elems.strain[e]);
-            let in_domain = matches!(mesh.kind(loc.cell), CellKind::Domain);
-            // The fill ratio (three divisions) is only needed in partly filled elements.
-            if in_domain && !inp.elems.filled[e] && fill_ratio(inp, &loc) < inp.free_surface_fill {
-                // Free surface: no pressure (keep an expansion, drop a compression).
-                r = r.min(inp.water.rho0);
-            }
-            *rho = r;
-            let s2 = v[i].norm_squared();
-            if !(s2.is_finite() && r.is_finite() && x.iter().all(|c| c.is_finite())) {
-                st.non_finite = Some(st.non_finite.map_or(i, |k: usize| k.min(i)));
-                return st;
-            }
-            if s2 > st.max_speed2.0 {
-                st.max_speed2 = (s2, i);
-            }
-            if r < st.min_density.0 {
-                st.min_density = (r, i);
-            }
-            if r > st.max_density.0 {
-                st.max_density = (r, i);
-            }
-            match destination(mesh, &old, x) {
-                Destination::Stay => {}
-                Destination::Projected => st.projected += 1,
-                Destination::Outflow(id) => {
-                    *flag = id as u8 + 1;
-                    st.flagged += 1;
+        .map(|(t, (((((x, density), elem), weights), flags), a))| {
+            let mut st = PassStats::empty();
+            let mut elements = Span::EMPTY;
+            let (node, esum) = (&mut a.node[..], &mut a.elem[..]);
+            let r = t * size..t * size + x.len();
+            let fixed = v[r.clone()].iter().zip(&mass[r]);
+            let moving = x.iter_mut().zip(density.iter_mut()).zip(elem.iter_mut().zip(weights.iter_mut()));
+            for (((x, rho), (le, lw)), (flag, (v, &m))) in moving.zip(flags.iter_mut().zip(fixed)) {
+                let e = *le as usize;
+                // SAFETY: `e` is an element of `mesh` (`locs.check`), its nodes
+                // are nodes of `mesh`; the node and element fields cover them.
+                let (nd, kind, vn, filled, compression, smoothed) = unsafe {
+                    let (nd, kind) = mesh.element_unchecked(e);
+                    let mut vn = Vector::<D>::zeros();
+                    for j in 0..=D {
+                        vn += at(velocity, nd[j]) * lw[j];
+                    }
+                    (nd, kind, vn, *at(filled, e), *at(compression, e), *at(smoothed, e))
+                };
+                let old = *x;
+                *x += vn * inp.dt;
+
+                let mut r = if inp.smooth_pressure && filled {
+                    smoothed
+                } else {
+                    // Clamped at cavitation (a NaN stays NaN for the check below).
+                    let r = *rho * compression;
+                    if r < water.rho_min {
+                        water.rho_min
+                    } else {
+                        r
+                    }
+                };
+                // The fill ratio (three divisions) is only needed in partly filled elements.
+                if !filled && matches!(kind, CellKind::Domain) && fill_ratio(inp, &nd, lw) < inp.free_surface_fill {
+                    // Free surface: no pressure (keep an expansion, drop a compression).
+                    if r > water.rho0 {
+                        r = water.rho0;
+                    }
                 }
-                Destination::Escaped => {
-                    *flag = FLAG_ESCAPED;
-                    st.flagged += 1;
-                    st.escaped = Some(st.escaped.map_or(i, |k: usize| k.min(i)));
+                *rho = r;
+                let s2 = v.norm_squared();
+                // A NaN or infinity anywhere makes the sum non-finite.
+                if !(s2 + r + x.sum()).is_finite() {
+                    st.non_finite += 1;
+                    continue;
                 }
+                // Plain comparisons: the values are finite here.
+                if s2 > st.max_speed2 {
+                    st.max_speed2 = s2;
+                }
+                if r < st.min_density {
+                    st.min_density = r;
+                }
+                if r > st.max_density {
+                    st.max_density = r;
+                }
+
+                // Where the point went: the common case is a present cell.
+                let loc = match mesh.locate(x) {
+                    Some(loc) if matches!(mesh.kind(loc.cell), CellKind::Domain | CellKind::Inflow(_)) => loc,
+                    _ => match destination(mesh, &old, x) {
+                        Destination::Stay => locate(mesh, x),
+                        Destination::Projected => {
+                            st.projected += 1;
+                            locate(mesh, x)
+                        }
+                        Destination::Outflow(id) => {
+                            *flag = id as u8 + 1;
+                            st.flagged += 1;
+                            continue;
+                        }
+                        Destination::Escaped => {
+                            *flag = FLAG_ESCAPED;
+                            st.flagged += 1;
+                            st.escaped += 1;
+                            continue;
+                        }
+                    },
+                };
+                let vol = m / r;
+                let pv = vol * water.pressure(r);
+                // SAFETY: a location's nodes and element are ids of `mesh`, which the buffers cover.
+                unsafe {
+                    scatter_point(node, esum, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, pv, &mut elements)
+                };
+                *le = loc.elem as u32;
+                *lw = loc.weights;
             }
+            a.nodes = Span::nodes_of(elements, mesh);
+            a.elems = elements;
             st
         })
         .reduce(PassStats::empty, PassStats::merge)
@@ -527,12 +789,12 @@ pub fn update_positions<const D: usize>(
 /// Nodal fill ratio (mapped point volume over the node's full share)
 /// interpolated to a point; nodes without a full share count as full.
 #[inline]
-fn fill_ratio<const D: usize>(inp: &PositionInputs<'_, D>, loc: &Location) -> f64 {
+fn fill_ratio<const D: usize>(inp: &PositionInputs<'_, D>, nodes: &[usize; MAX_NODES], w: &[f64; MAX_NODES]) -> f64 {
     let mut fill = 0.0;
     for j in 0..=D {
-        let nd = loc.nodes[j];
+        let nd = nodes[j];
         let full = inp.full_volume[nd];
-        fill += loc.weights[j] * if full > 0.0 { inp.node_volume[nd] / full } else { 1.0 };
+        fill += w[j] * if full > 0.0 { inp.node_volume[nd] / full } else { 1.0 };
     }
     fill
 }
