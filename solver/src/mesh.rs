@@ -84,11 +84,11 @@ pub struct GridMesh<const D: usize> {
     node_stride: [usize; D],
     kinds: Vec<CellKind>,
     types: Vec<SimplexType<D>>,
-    /// Node offsets of every simplex type, in a fixed-size table so that the
-    /// element passes index it without a bounds check (`e % D!` < 6).
-    offsets: [[u32; MAX_NODES]; 6],
+    /// Node offsets of every simplex type, in a fixed-size table (eight rows
+    /// for at most six types) that the point passes index without a check.
+    offsets: [[u32; MAX_NODES]; 8],
     /// Shape gradients of every simplex type, fixed-size for the same reason.
-    grads: [[Vector<D>; MAX_NODES]; 6],
+    grads: [[Vector<D>; MAX_NODES]; 8],
     /// `cells` as floats, the bounds of point location.
     cells_f: [f64; D],
     /// First node of every cell, precomputed: element passes would otherwise
@@ -243,8 +243,8 @@ impl<const D: usize> GridMesh<D> {
         for (s, t) in types.iter().enumerate() {
             type_by_order[order_code_of_perm(&t.perm)] = s as u8;
         }
-        let mut offsets = [[0u32; MAX_NODES]; 6];
-        let mut grads = [[Vector::<D>::zeros(); MAX_NODES]; 6];
+        let mut offsets = [[0u32; MAX_NODES]; 8];
+        let mut grads = [[Vector::<D>::zeros(); MAX_NODES]; 8];
         for (s, t) in types.iter().enumerate() {
             offsets[s] = t.node_offsets.map(|o| o as u32);
             grads[s] = t.grads;
@@ -391,7 +391,8 @@ impl<const D: usize> GridMesh<D> {
             xi[d] = r - i as i32 as f64;
         }
         // The order of the axes by decreasing local coordinate names the simplex.
-        let stype = self.type_by_order[order_code(&xi) & 7] as usize;
+        // Masked: the tables have eight rows, so indexing needs no check.
+        let stype = (self.type_by_order[order_code(&xi) & 7] & 7) as usize;
         // The weights are the gaps between the sorted local coordinates.
         let s = sorted_decreasing(xi);
         let mut weights = [0.0; MAX_NODES];

@@ -676,6 +676,10 @@ impl Scene {
                 finite(&format!("{f}.hydrograph[{k}][1]"), row[1], 0.0, 1e3, "0 to 1000 (m/s)")?;
             }
         }
+        // A point's removal flag holds the outflow id in a byte (two values reserved).
+        if self.outflow.len() > 250 {
+            return Err(invalid("outflow", self.outflow.len(), "at most 250 outflow openings"));
+        }
         for (i, out) in self.outflow.iter().enumerate() {
             let f = format!("outflow[{i}]");
             check_face(&f, out.face, &out.min, &out.max, d, dims2)?;

@@ -559,18 +559,19 @@ pub fn update_velocities<const D: usize>(
 /// (the element's mean density, compressed, clamped at cavitation).
 pub fn element_densities(water: &Water, smooth_pressure: bool, elems: &mut Elements) {
     let r = elems.active.range();
-    let (strain, mass, volume, filled) = (&elems.strain, &elems.mass, &elems.volume, &elems.filled);
-    let lo = r.start;
+    let (strain, mass, volume, filled) =
+        (&elems.strain[r.clone()], &elems.mass[r.clone()], &elems.volume[r.clone()], &elems.filled[r.clone()]);
+    let sums = strain.par_iter().zip(filled).zip(mass).zip(volume);
     elems.compression[r.clone()]
         .par_iter_mut()
         .zip(elems.smoothed_density[r].par_iter_mut())
-        .enumerate()
+        .zip(sums)
         .with_min_len(4096)
-        .for_each(|(i, (f, rho))| {
-            let e = lo + i;
-            *f = 1.0 / (1.0 + strain[e]);
-            if smooth_pressure && filled[e] {
-                *rho = (mass[e] / volume[e] * *f).max(water.rho_min);
+        .for_each(|((f, rho), (((&s, &filled), &m), &v))| {
+            *f = 1.0 / (1.0 + s);
+            if smooth_pressure && filled {
+                let r = m / v * *f;
+                *rho = if r < water.rho_min { water.rho_min } else { r };
             }
         });
 }
@@ -623,6 +624,10 @@ impl PassStats {
 
 /// Flag of a point that left the mesh where there is no outflow.
 pub const FLAG_ESCAPED: u8 = u8::MAX;
+
+/// Flag of a point with a non-finite position, velocity or density (the
+/// stability monitor stops the run before it is removed).
+pub const FLAG_NON_FINITE: u8 = u8::MAX - 1;
 
 /// Inputs of the position pass that do not change during it.
 pub struct PositionInputs<'a, const D: usize> {
@@ -678,8 +683,6 @@ pub fn move_points<const D: usize>(
         covers(&a.node, nn, "node buffer");
         covers(&a.elem, ne, "element buffer");
     }
-    let (velocity, filled, compression, smoothed) =
-        (inp.velocity, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
     let (v, mass) = (&parts.v, &parts.mass);
     parts
         .x
@@ -695,95 +698,179 @@ pub fn move_points<const D: usize>(
             let mut elements = Span::EMPTY;
             let (node, esum) = (&mut a.node[..], &mut a.elem[..]);
             let r = t * size..t * size + x.len();
-            let fixed = v[r.clone()].iter().zip(&mass[r]);
-            let moving = x.iter_mut().zip(density.iter_mut()).zip(elem.iter_mut().zip(weights.iter_mut()));
-            for (((x, rho), (le, lw)), (flag, (v, &m))) in moving.zip(flags.iter_mut().zip(fixed)) {
-                let e = *le as usize;
-                // SAFETY: `e` is an element of `mesh` (`locs.check`), its nodes
-                // are nodes of `mesh`; the node and element fields cover them.
-                let (nd, kind, vn, filled, compression, smoothed) = unsafe {
-                    let (nd, kind) = mesh.element_unchecked(e);
-                    let mut vn = Vector::<D>::zeros();
-                    for j in 0..=D {
-                        vn += at(velocity, nd[j]) * lw[j];
-                    }
-                    (nd, kind, vn, *at(filled, e), *at(compression, e), *at(smoothed, e))
+            let (v, mass) = (&v[r.clone()], &mass[r]);
+            // Moving and mapping are separate loops over blocks small enough
+            // to stay in the first-level cache: each loop keeps its values in
+            // registers, which one loop doing both could not.
+            let mut lo = 0;
+            while lo < x.len() {
+                let hi = (lo + MOVE_BLOCK).min(x.len());
+                let b = lo..hi;
+                let block = Block {
+                    x: &mut x[b.clone()],
+                    density: &mut density[b.clone()],
+                    elem: &mut elem[b.clone()],
+                    weights: &mut weights[b.clone()],
+                    flags: &mut flags[b.clone()],
                 };
-                let old = *x;
-                *x += vn * inp.dt;
-
-                let mut r = if inp.smooth_pressure && filled {
-                    smoothed
-                } else {
-                    // Clamped at cavitation (a NaN stays NaN for the check below).
-                    let r = *rho * compression;
-                    if r < water.rho_min {
-                        water.rho_min
-                    } else {
-                        r
-                    }
-                };
-                // The fill ratio (three divisions) is only needed in partly filled elements.
-                if !filled && matches!(kind, CellKind::Domain) && fill_ratio(inp, &nd, lw) < inp.free_surface_fill {
-                    // Free surface: no pressure (keep an expansion, drop a compression).
-                    if r > water.rho0 {
-                        r = water.rho0;
-                    }
-                }
-                *rho = r;
-                let s2 = v.norm_squared();
-                // A NaN or infinity anywhere makes the sum non-finite.
-                if !(s2 + r + x.sum()).is_finite() {
-                    st.non_finite += 1;
-                    continue;
-                }
-                // Plain comparisons: the values are finite here.
-                if s2 > st.max_speed2 {
-                    st.max_speed2 = s2;
-                }
-                if r < st.min_density {
-                    st.min_density = r;
-                }
-                if r > st.max_density {
-                    st.max_density = r;
-                }
-
-                // Where the point went: the common case is a present cell.
-                let loc = match mesh.locate(x) {
-                    Some(loc) if matches!(mesh.kind(loc.cell), CellKind::Domain | CellKind::Inflow(_)) => loc,
-                    _ => match destination(mesh, &old, x) {
-                        Destination::Stay => locate(mesh, x),
-                        Destination::Projected => {
-                            st.projected += 1;
-                            locate(mesh, x)
-                        }
-                        Destination::Outflow(id) => {
-                            *flag = id as u8 + 1;
-                            st.flagged += 1;
-                            continue;
-                        }
-                        Destination::Escaped => {
-                            *flag = FLAG_ESCAPED;
-                            st.flagged += 1;
-                            st.escaped += 1;
-                            continue;
-                        }
-                    },
-                };
-                let vol = m / r;
-                let pv = vol * water.pressure(r);
-                // SAFETY: a location's nodes and element are ids of `mesh`, which the buffers cover.
+                move_block(inp, block, &v[b.clone()], &mut st);
+                // SAFETY: the elements in `elem` are elements of `mesh` (kept
+                // by `move_block` from `locate`), which the buffers cover.
                 unsafe {
-                    scatter_point(node, esum, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, pv, &mut elements)
+                    map_block(
+                        water,
+                        &elem[b.clone()],
+                        &weights[b.clone()],
+                        &flags[b.clone()],
+                        &v[b.clone()],
+                        &mass[b.clone()],
+                        &density[b],
+                        mesh,
+                        node,
+                        esum,
+                        &mut elements,
+                    )
                 };
-                *le = loc.elem as u32;
-                *lw = loc.weights;
+                lo = hi;
             }
             a.nodes = Span::nodes_of(elements, mesh);
             a.elems = elements;
             st
         })
         .reduce(PassStats::empty, PassStats::merge)
+}
+
+/// Points per block of [`move_points`]: about 40 kB of point data.
+const MOVE_BLOCK: usize = 512;
+
+/// The fields [`move_block`] updates, for one block of points.
+struct Block<'a, const D: usize> {
+    x: &'a mut [Vector<D>],
+    density: &'a mut [f64],
+    elem: &'a mut [u32],
+    weights: &'a mut [[f64; MAX_NODES]],
+    flags: &'a mut [u8],
+}
+
+/// Steps 5–8 for one block: moves the points, updates their density, and
+/// leaves the new location of every point that stays in `elem`/`weights`;
+/// points that leave are flagged instead.
+#[inline(always)]
+fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, v: &[Vector<D>], st: &mut PassStats) {
+    let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
+    let (velocity, filled, compression, smoothed) =
+        (inp.velocity, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
+    let moving = b.x.iter_mut().zip(b.density.iter_mut()).zip(b.elem.iter_mut().zip(b.weights.iter_mut()));
+    for (((x, rho), (le, lw)), (flag, v)) in moving.zip(b.flags.iter_mut().zip(v)) {
+        let e = *le as usize;
+        // SAFETY: `e` is an element of `mesh` (`locs.check` in the caller),
+        // its nodes are nodes of `mesh`; the node and element fields cover
+        // them (asserted by the caller).
+        let (nd, kind, vn, filled, compression, smoothed) = unsafe {
+            let (nd, kind) = mesh.element_unchecked(e);
+            let mut vn = Vector::<D>::zeros();
+            for j in 0..=D {
+                vn += at(velocity, nd[j]) * lw[j];
+            }
+            (nd, kind, vn, *at(filled, e), *at(compression, e), *at(smoothed, e))
+        };
+        let old = *x;
+        *x += vn * inp.dt;
+
+        let mut r = if inp.smooth_pressure && filled {
+            smoothed
+        } else {
+            // Clamped at cavitation (a NaN stays NaN for the check below).
+            let r = *rho * compression;
+            if r < water.rho_min {
+                water.rho_min
+            } else {
+                r
+            }
+        };
+        // The fill ratio (three divisions) is only needed in partly filled elements.
+        if !filled && matches!(kind, CellKind::Domain) && fill_ratio(inp, &nd, lw) < inp.free_surface_fill {
+            // Free surface: no pressure (keep an expansion, drop a compression).
+            if r > water.rho0 {
+                r = water.rho0;
+            }
+        }
+        *rho = r;
+        let s2 = v.norm_squared();
+        // A NaN or infinity anywhere makes the sum non-finite.
+        if !(s2 + r + x.sum()).is_finite() {
+            st.non_finite += 1;
+            *flag = FLAG_NON_FINITE;
+            continue;
+        }
+        st.max_speed2 = if s2 > st.max_speed2 { s2 } else { st.max_speed2 };
+        st.min_density = if r < st.min_density { r } else { st.min_density };
+        st.max_density = if r > st.max_density { r } else { st.max_density };
+
+        // Where the point went: the common case is a present cell.
+        let loc = match mesh.locate(x) {
+            Some(loc) if matches!(mesh.kind(loc.cell), CellKind::Domain | CellKind::Inflow(_)) => loc,
+            _ => match destination(mesh, &old, x) {
+                Destination::Stay => locate(mesh, x),
+                Destination::Projected => {
+                    st.projected += 1;
+                    locate(mesh, x)
+                }
+                Destination::Outflow(id) => {
+                    *flag = id as u8 + 1;
+                    st.flagged += 1;
+                    continue;
+                }
+                Destination::Escaped => {
+                    *flag = FLAG_ESCAPED;
+                    st.flagged += 1;
+                    st.escaped += 1;
+                    continue;
+                }
+            },
+        };
+        *le = loc.elem as u32;
+        *lw = loc.weights;
+    }
+}
+
+/// Step 1 for one block of moved points: maps every unflagged point at its
+/// location into the scatter buffers.
+///
+/// # Safety
+/// Every element in `elem` of an unflagged point is an element of `mesh`,
+/// and `node` and `esum` cover the mesh's nodes and element slots.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn map_block<const D: usize>(
+    water: &Water,
+    elem: &[u32],
+    weights: &[[f64; MAX_NODES]],
+    flags: &[u8],
+    v: &[Vector<D>],
+    mass: &[f64],
+    density: &[f64],
+    mesh: &GridMesh<D>,
+    node: &mut [NodeSum<D>],
+    esum: &mut [ElemSum],
+    elements: &mut Span,
+) {
+    let points = v.iter().zip(mass).zip(density);
+    let inv_rho0 = 1.0 / water.rho0;
+    for (((&e, w), &flag), ((v, &m), &r)) in elem.iter().zip(weights).zip(flags).zip(points) {
+        if flag != 0 {
+            continue;
+        }
+        let e = e as usize;
+        let vol = m / r;
+        // V p = (m / ρ) K (ρ/ρ0 − 1) = K (m/ρ0 − V): one division per point.
+        let pv = water.bulk * (m * inv_rho0 - vol);
+        // SAFETY: the caller's contract.
+        unsafe {
+            let (nd, _) = mesh.element_unchecked(e);
+            scatter_point(node, esum, &nd, w, e, m, vol, v * m, pv, elements);
+        }
+    }
 }
 
 /// Nodal fill ratio (mapped point volume over the node's full share)
