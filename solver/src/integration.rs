@@ -66,8 +66,16 @@ pub fn classify<const D: usize>(
     surface_fill: f64,
     elems: &mut Elements,
 ) {
+    // Outside the active slots there are no points: nothing is filled there.
+    // `filled` was written last step over at most the slots active then.
+    let r = elems.active.range();
+    let lo = r.start;
+    let (before, now) = (elems.classified, elems.active);
+    crate::transfer::zero_outside(&mut elems.filled, before, now, false);
+    elems.classified = now;
     let volume = &elems.volume;
-    elems.filled.par_iter_mut().enumerate().with_min_len(4096).for_each(|(e, f)| {
+    elems.filled[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, f)| {
+        let e = lo + i;
         let v = volume[e];
         *f = v > 0.0
             && (v >= rule.filled_volume

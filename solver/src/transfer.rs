@@ -270,6 +270,8 @@ pub struct Elements {
     /// Element slots that can hold points this step (`volume`, `mass` and `pv`
     /// are zero outside).
     pub active: Span,
+    /// Slots `filled` was last written over (it is false outside).
+    pub(crate) classified: Span,
 }
 
 impl Elements {
@@ -284,6 +286,7 @@ impl Elements {
             compression: vec![1.0; n],
             smoothed_density: vec![0.0; n],
             active: Span::full(n),
+            classified: Span::full(n),
         }
     }
 }
@@ -482,12 +485,44 @@ pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elem
     let nodes = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
     let elements = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.elems));
     let zero = Vector::<D>::zeros();
-    reduce(&mut grid.mass, grid.active, nodes, acc, 0.0, |a, i| a.node[i].mass);
-    reduce(&mut grid.momentum, grid.active, nodes, acc, zero, |a, i| a.node[i].momentum);
-    reduce(&mut grid.volume, grid.active, nodes, acc, 0.0, |a, i| a.node[i].volume);
-    reduce(&mut elems.volume, elems.active, elements, acc, 0.0, |a, i| a.elem[i].volume);
-    reduce(&mut elems.mass, elems.active, elements, acc, 0.0, |a, i| a.elem[i].mass);
-    reduce(&mut elems.pv, elems.active, elements, acc, 0.0, |a, i| a.elem[i].pv);
+    zero_outside(&mut grid.mass, grid.active, nodes, 0.0);
+    zero_outside(&mut grid.momentum, grid.active, nodes, zero);
+    zero_outside(&mut grid.volume, grid.active, nodes, 0.0);
+    let r = nodes.range();
+    let lo = r.start;
+    let out = grid.mass[r.clone()]
+        .par_iter_mut()
+        .zip(grid.momentum[r.clone()].par_iter_mut())
+        .zip(grid.volume[r].par_iter_mut());
+    out.enumerate().with_min_len(4096).for_each(|(i, ((m, p), v))| {
+        let mut s = acc[0].node[lo + i];
+        for a in &acc[1..] {
+            let t = &a.node[lo + i];
+            s.mass += t.mass;
+            s.momentum += t.momentum;
+            s.volume += t.volume;
+        }
+        (*m, *p, *v) = (s.mass, s.momentum, s.volume);
+    });
+    zero_outside(&mut elems.volume, elems.active, elements, 0.0);
+    zero_outside(&mut elems.mass, elems.active, elements, 0.0);
+    zero_outside(&mut elems.pv, elems.active, elements, 0.0);
+    let r = elements.range();
+    let lo = r.start;
+    let out = elems.volume[r.clone()]
+        .par_iter_mut()
+        .zip(elems.mass[r.clone()].par_iter_mut())
+        .zip(elems.pv[r].par_iter_mut());
+    out.enumerate().with_min_len(4096).for_each(|(i, ((v, m), pv))| {
+        let mut s = acc[0].elem[lo + i];
+        for a in &acc[1..] {
+            let t = &a.elem[lo + i];
+            s.volume += t.volume;
+            s.mass += t.mass;
+            s.pv += t.pv;
+        }
+        (*v, *m, *pv) = (s.volume, s.mass, s.pv);
+    });
     grid.active = nodes;
     elems.active = elements;
 }
