@@ -959,3 +959,63 @@ fn seed_water<const D: usize>(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Largest difference between the sums the position pass mapped for the
+    /// next step and a mapping of the same points from scratch, relative to
+    /// the largest value of each field.
+    fn fused_mapping_error<const D: usize>(sim: &Simulation<D>) -> f64 {
+        let mesh = &sim.geo.mesh;
+        let (nodes, slots) = (mesh.node_count(), mesh.element_slots());
+        let mut acc = vec![Accum::<D>::new(nodes, slots)];
+        let mut locs = Locations::default();
+        let (mut grid, mut elems) = (Grid::<D>::new(nodes), Elements::new(slots));
+        transfer::map_to_grid(mesh, &sim.water, &sim.particles, &mut locs, &mut acc);
+        transfer::reduce_mapping(&acc, &mut grid, &mut elems);
+        let (mut fgrid, mut felems) = (Grid::<D>::new(nodes), Elements::new(slots));
+        transfer::reduce_mapping(&sim.acc, &mut fgrid, &mut felems);
+        let rel = |a: &[f64], b: &[f64]| {
+            let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(f64::MIN_POSITIVE);
+            a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs() / scale))
+        };
+        let px: Vec<f64> = grid.momentum.iter().map(|p| p[0]).collect();
+        let fpx: Vec<f64> = fgrid.momentum.iter().map(|p| p[0]).collect();
+        [
+            rel(&grid.mass, &fgrid.mass),
+            rel(&grid.volume, &fgrid.volume),
+            rel(&px, &fpx),
+            rel(&elems.volume, &felems.volume),
+            rel(&elems.mass, &felems.mass),
+            rel(&elems.pv, &felems.pv),
+        ]
+        .into_iter()
+        .fold(0.0, f64::max)
+    }
+
+    /// The position pass maps the points it moves for the next step, skipping
+    /// the ones an outflow removes; with inflow batches arriving, points
+    /// leaving through two outflows and sorting, the sums it leaves must be
+    /// those of a fresh mapping at every step.
+    #[test]
+    fn fused_mapping_equals_a_fresh_mapping() {
+        let mut scene = Scene::from_toml_str(include_str!("../../cases/free-overfall.toml")).unwrap();
+        scene.mesh.cell = 0.03;
+        scene.particles.per_element = 4;
+        let mut sim = Simulation::<2>::new(&scene).unwrap();
+        let (mut checked, mut removed) = (0, 0);
+        for _ in 0..5000 {
+            sim.step(f64::INFINITY).unwrap();
+            if sim.mapped {
+                let err = fused_mapping_error(&sim);
+                assert!(err < 1e-12, "step {}: fused mapping differs by {err:e}", sim.steps);
+                checked += 1;
+            }
+            removed = sim.bounds.outflows.iter().map(|o| o.removed).sum::<u64>();
+        }
+        assert!(checked > 4000, "{checked} steps checked");
+        assert!(removed > 0, "no point reached an outflow in the test window");
+    }
+}

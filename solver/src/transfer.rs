@@ -435,6 +435,13 @@ unsafe fn scatter_point<const D: usize>(
     s.pv += pv;
 }
 
+/// `V p` of a point of mass `m` and volume `V`: `(m/ρ) K (ρ/ρ0 − 1) =
+/// K (m/ρ0 − V)`, without a second division.
+#[inline(always)]
+fn pressure_volume(water: &Water, m: f64, vol: f64, inv_rho0: f64) -> f64 {
+    water.bulk * (m * inv_rho0 - vol)
+}
+
 /// Step 1 from scratch: locates every point, keeps its location, and maps it
 /// into the scatter buffers (cleared first). Needed at the start and after
 /// points were added or reordered; otherwise [`move_points`] has done this.
@@ -450,6 +457,7 @@ pub fn map_to_grid<const D: usize>(
     locs.reset(n, mesh.element_slots());
     let k = acc.len();
     let size = n.div_ceil(k.max(1)).max(1);
+    let inv_rho0 = 1.0 / water.rho0;
     for a in acc.iter_mut() {
         a.clear_mapping();
         covers(&a.node, mesh.node_count(), "node buffer");
@@ -465,7 +473,7 @@ pub fn map_to_grid<const D: usize>(
             for ((le, lw), (((x, v), &m), &rho)) in elem.iter_mut().zip(weights.iter_mut()).zip(points) {
                 let loc = locate(mesh, x);
                 let vol = m / rho;
-                let pv = vol * water.pressure(rho);
+                let pv = pressure_volume(water, m, vol, inv_rho0);
                 // SAFETY: a location's nodes and element are ids of `mesh`, which the buffers cover.
                 unsafe {
                     scatter_point(node, esum, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, pv, &mut elements)
@@ -898,8 +906,7 @@ unsafe fn map_block<const D: usize>(
         }
         let e = e as usize;
         let vol = m / r;
-        // V p = (m / ρ) K (ρ/ρ0 − 1) = K (m/ρ0 − V): one division per point.
-        let pv = water.bulk * (m * inv_rho0 - vol);
+        let pv = pressure_volume(water, m, vol, inv_rho0);
         // SAFETY: the caller's contract.
         unsafe {
             let (nd, _) = mesh.element_unchecked(e);
