@@ -8,10 +8,7 @@ use rayon::prelude::*;
 
 use crate::boundary::{NodeConditions, NO_INFLOW};
 use crate::mesh::Vector;
-use crate::transfer::Grid;
-
-/// Nodes per parallel task: below this a node pass is not worth splitting.
-const NODE_BLOCK: usize = 4096;
+use crate::transfer::{Grid, PAR_MIN};
 
 /// `v = p / m` at every node (zero where there is no mass), walls applied,
 /// inflow nodes set to their inflow's velocity `inflow_v(i)`.
@@ -21,7 +18,7 @@ pub fn nodal_velocities<const D: usize>(
     inflow_v: impl Fn(usize) -> Vector<D> + Sync,
 ) {
     let (mass, momentum) = (&grid.mass, &grid.momentum);
-    grid.velocity.par_iter_mut().enumerate().with_min_len(NODE_BLOCK).for_each(|(n, out)| {
+    grid.velocity.par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(n, out)| {
         let m = mass[n];
         let mut v = if m > 0.0 { momentum[n] / m } else { Vector::<D>::zeros() };
         nodes.apply_walls(n, &mut v);
@@ -41,7 +38,7 @@ pub fn nodal_accelerations<const D: usize>(
     inflow_a: impl Fn(usize) -> Vector<D> + Sync,
 ) {
     let (mass, force) = (&grid.mass, &grid.force);
-    grid.accel.par_iter_mut().enumerate().with_min_len(NODE_BLOCK).for_each(|(n, out)| {
+    grid.accel.par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(n, out)| {
         let m = mass[n];
         let mut a = if m > 0.0 { force[n] / m + gravity } else { Vector::<D>::zeros() };
         nodes.apply_walls(n, &mut a);

@@ -21,7 +21,7 @@ use rayon::prelude::*;
 
 use crate::constitutive::Water;
 use crate::mesh::{GridMesh, Vector, MAX_NODES};
-use crate::transfer::{reduce_add, Accum, Elements, Span};
+use crate::transfer::{reduce_add, Accum, Elements, Span, PAR_MIN};
 
 /// How each element is integrated this step.
 #[derive(Debug, Clone, Copy)]
@@ -74,7 +74,7 @@ pub fn classify<const D: usize>(
     crate::transfer::zero_outside(&mut elems.filled, before, now, false);
     elems.classified = now;
     let volume = &elems.volume;
-    elems.filled[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, f)| {
+    elems.filled[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, f)| {
         let e = lo + i;
         let v = volume[e];
         *f = v > 0.0

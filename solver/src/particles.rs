@@ -85,6 +85,23 @@ impl<const D: usize> Particles<D> {
         removed
     }
 
+    /// Removes the points at `indices` (ascending, distinct) by moving the last
+    /// points into their places: O(removed), where keeping the order would
+    /// rewrite every point after the first one removed. Returns the mass removed.
+    pub fn swap_remove_sorted(&mut self, indices: &[u32]) -> f64 {
+        let mut removed = 0.0;
+        // From the back, so that the point moved in is never one still to remove.
+        for &i in indices.iter().rev() {
+            let i = i as usize;
+            removed += self.mass[i];
+            self.x.swap_remove(i);
+            self.v.swap_remove(i);
+            self.mass.swap_remove(i);
+            self.density.swap_remove(i);
+        }
+        removed
+    }
+
     /// Reorders the points by grid cell (a counting sort), so that points that
     /// share nodes sit next to each other in memory. Pure locality: the physics
     /// does not depend on the order.
@@ -108,6 +125,7 @@ impl<const D: usize> Particles<D> {
             scratch.order[*slot as usize] = i as u32;
             *slot += 1;
         }
+        // `scratch.order` stays readable ([`SortScratch::order`]) for data kept beside the points.
         permute(&mut self.x, &scratch.order, &mut scratch.vec);
         permute(&mut self.v, &scratch.order, &mut scratch.vec);
         permute(&mut self.mass, &scratch.order, &mut scratch.scalar);
@@ -115,7 +133,8 @@ impl<const D: usize> Particles<D> {
     }
 }
 
-fn permute<T: Copy>(data: &mut Vec<T>, order: &[u32], tmp: &mut Vec<T>) {
+/// Reorders `data` so that entry `k` is the old entry `order[k]`, through `tmp`.
+pub(crate) fn permute<T: Copy>(data: &mut Vec<T>, order: &[u32], tmp: &mut Vec<T>) {
     tmp.clear();
     tmp.extend(order.iter().map(|&i| data[i as usize]));
     std::mem::swap(data, tmp);
@@ -130,6 +149,13 @@ pub struct SortScratch<const D: usize> {
     order: Vec<u32>,
     vec: Vec<Vector<D>>,
     scalar: Vec<f64>,
+}
+
+impl<const D: usize> SortScratch<D> {
+    /// The order of the last sort: new index `k` holds the point that was at `order()[k]`.
+    pub fn order(&self) -> &[u32] {
+        &self.order
+    }
 }
 
 #[cfg(test)]
@@ -158,6 +184,21 @@ mod tests {
         for i in 0..16 {
             assert_eq!(p.mass[i], 1.0 + p.v[i][0]);
         }
+    }
+
+    #[test]
+    fn swap_remove_drops_exactly_the_listed_points() {
+        let mut p = Particles::<2>::with_capacity(6);
+        for i in 0..6 {
+            p.push(Vector::<2>::new(i as f64, 0.0), Vector::<2>::zeros(), i as f64 + 1.0, 1000.0);
+        }
+        // The last point is removed too: it must not be moved into a hole.
+        let removed = p.swap_remove_sorted(&[1, 3, 5]);
+        assert_eq!(removed, 2.0 + 4.0 + 6.0);
+        let mut left: Vec<f64> = p.x.iter().map(|x| x[0]).collect();
+        left.sort_by(f64::total_cmp);
+        assert_eq!(left, vec![0.0, 2.0, 4.0]);
+        assert!(p.x.iter().zip(&p.mass).all(|(x, &m)| m == x[0] + 1.0), "fields travel together");
     }
 
     #[test]

@@ -118,6 +118,8 @@ pub struct Simulation<const D: usize> {
     smoothing: SmoothingScratch,
     sort: SortScratch<D>,
     flags: Vec<u8>,
+    /// Indices of the points an outflow removes this step.
+    removed: Vec<u32>,
     time: f64,
     steps: u64,
     dt: f64,
@@ -236,6 +238,7 @@ impl<const D: usize> Simulation<D> {
             smoothing: SmoothingScratch::new(nodes),
             sort: SortScratch::default(),
             flags: Vec::new(),
+            removed: Vec::new(),
             time: 0.0,
             steps: 0,
             dt: 0.0,
@@ -454,28 +457,36 @@ impl<const D: usize> Simulation<D> {
         self.limit = limit;
         self.check(&st)?;
 
-        // Outflow: remove points that entered an outflow layer.
+        // Outflow: remove points that entered an outflow layer (a few per
+        // step, so the last points move into their places).
         if st.flagged > 0 {
+            self.removed.clear();
             for (i, &f) in self.flags.iter().enumerate() {
                 if f != 0 {
                     let o = &mut self.bounds.outflows[f as usize - 1];
                     o.mass_out += self.particles.mass[i];
                     o.removed += 1;
+                    self.removed.push(i as u32);
                 }
             }
-            self.particles.retain_unflagged(&self.flags);
+            self.particles.swap_remove_sorted(&self.removed);
             // Flagged points were not mapped: the buffers still match.
-            self.locs.retain_unflagged(&self.flags);
+            self.locs.swap_remove_sorted(&self.removed);
         }
-        // Inflow: new batches once the last one has travelled a cell.
+        // Inflow: new batches once the last one has travelled a cell; they
+        // are mapped on top of the others.
         let before = self.particles.len();
         for inflow in &mut self.bounds.inflows {
             inflow.advance(&mut self.particles, t1, dt);
         }
+        if self.particles.len() != before {
+            transfer::map_new_points(mesh, &self.water, &self.particles, before, &mut self.locs, &mut self.acc[0]);
+        }
+        // Sorting reorders the points, not their sums: the locations follow.
         let sort_every = self.scene.integration.sort_interval as u64;
-        if (sort_every > 0 && self.steps.is_multiple_of(sort_every)) || self.particles.len() != before {
+        if sort_every > 0 && self.steps.is_multiple_of(sort_every) {
             self.particles.sort_by_cell(mesh, &mut self.sort);
-            self.mapped = false;
+            self.locs.permute(self.sort.order());
         }
 
         let s = &mut self.stats;

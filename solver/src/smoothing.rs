@@ -12,7 +12,7 @@
 use rayon::prelude::*;
 
 use crate::mesh::{GridMesh, Vector};
-use crate::transfer::{zero_outside, Elements, Span};
+use crate::transfer::{zero_outside, Elements, Span, PAR_MIN};
 
 /// Node-sized scratch for the smoothing average: the node means, and one
 /// pair of scatter buffers per thread (zero outside their spans).
@@ -118,7 +118,7 @@ pub fn strain_increments<const D: usize>(
     node_means(scratch);
     let mean = &scratch.sum;
     let inv = 1.0 / (D as f64 + 1.0);
-    elems.strain[r].par_iter_mut().zip(filled[lo..lo + n].par_iter()).enumerate().with_min_len(4096).for_each(
+    elems.strain[r].par_iter_mut().zip(filled[lo..lo + n].par_iter()).enumerate().with_min_len(PAR_MIN).for_each(
         |(i, (s, &f))| {
             if f {
                 let nodes = mesh.element_nodes(lo + i);
@@ -139,7 +139,7 @@ fn node_means(scratch: &mut SmoothingScratch) {
     let r = span.range();
     let lo = r.start;
     let threads = &scratch.threads;
-    scratch.sum[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, m)| {
+    scratch.sum[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, m)| {
         let i = lo + i;
         let (mut a, mut w) = (0.0, 0.0);
         for b in threads {

@@ -27,7 +27,13 @@ use rayon::prelude::*;
 
 use crate::constitutive::Water;
 use crate::mesh::{CellKind, GridMesh, Location, Vector, MAX_NODES};
-use crate::particles::Particles;
+use crate::particles::{permute, Particles};
+
+/// Items per parallel task in the node and element loops: a loop of fewer
+/// than twice this many runs on one thread. Small enough that the free
+/// overfall's grid (about 1500 active nodes, 2700 element slots) is split
+/// between two threads; a task then still does tens of microseconds of work.
+pub const PAR_MIN: usize = 1024;
 
 /// A half-open index range `lo..hi` of a buffer that has been written; it
 /// grows to cover every write, so a buffer that is zero outside its span can be
@@ -168,7 +174,7 @@ fn reduce<T, const D: usize>(
     let r = span.range();
     let lo = r.start;
     let (first, rest) = acc.split_first().expect("at least one buffer");
-    out[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, o)| {
+    out[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, o)| {
         let i = lo + i;
         let mut s = get(first, i);
         for a in rest {
@@ -204,7 +210,7 @@ pub(crate) fn reduce_add<T, const D: usize>(
 {
     let r = span.range();
     let lo = r.start;
-    out[r].par_iter_mut().enumerate().with_min_len(4096).for_each(|(i, o)| {
+    out[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, o)| {
         let i = lo + i;
         let mut s = *o;
         for a in acc {
@@ -306,12 +312,20 @@ pub struct Locations {
     /// Element slots of the mesh the points were located on: every id in
     /// `elem` is below it.
     slots: usize,
+    tmp_elem: Vec<u32>,
+    tmp_weights: Vec<[f64; MAX_NODES]>,
 }
 
 impl Locations {
     /// Room for `capacity` points.
     pub fn with_capacity(capacity: usize) -> Self {
-        Locations { elem: Vec::with_capacity(capacity), weights: Vec::with_capacity(capacity), slots: 0 }
+        Locations {
+            elem: Vec::with_capacity(capacity),
+            weights: Vec::with_capacity(capacity),
+            slots: 0,
+            tmp_elem: Vec::new(),
+            tmp_weights: Vec::new(),
+        }
     }
 
     /// Number of points located.
@@ -327,6 +341,22 @@ impl Locations {
     /// Element of point `i`.
     pub fn element(&self, i: usize) -> usize {
         self.elem[i] as usize
+    }
+
+    /// Removes the locations at `indices` as [`Particles::swap_remove_sorted`]
+    /// removes the points.
+    pub fn swap_remove_sorted(&mut self, indices: &[u32]) {
+        for &i in indices.iter().rev() {
+            self.elem.swap_remove(i as usize);
+            self.weights.swap_remove(i as usize);
+        }
+    }
+
+    /// Reorders the locations as [`Particles::sort_by_cell`] reordered the
+    /// points (`order` from [`crate::particles::SortScratch::order`]).
+    pub fn permute(&mut self, order: &[u32]) {
+        permute(&mut self.elem, order, &mut self.tmp_elem);
+        permute(&mut self.weights, order, &mut self.tmp_weights);
     }
 
     /// Keeps the locations whose flag is zero, in order, as
@@ -487,6 +517,49 @@ pub fn map_to_grid<const D: usize>(
     );
 }
 
+/// Maps the points `first..` (just created by an inflow) into buffer `a` on
+/// top of what it holds, and appends their locations: the rest of the
+/// mapping stays valid, so new points cost their own mapping only.
+pub fn map_new_points<const D: usize>(
+    mesh: &GridMesh<D>,
+    water: &Water,
+    parts: &Particles<D>,
+    first: usize,
+    locs: &mut Locations,
+    a: &mut Accum<D>,
+) {
+    locs.check(first, mesh);
+    covers(&a.node, mesh.node_count(), "node buffer");
+    covers(&a.elem, mesh.element_slots(), "element buffer");
+    let inv_rho0 = 1.0 / water.rho0;
+    let mut elements = Span::EMPTY;
+    for p in first..parts.len() {
+        let loc = locate(mesh, &parts.x[p]);
+        let (m, rho) = (parts.mass[p], parts.density[p]);
+        let vol = m / rho;
+        let pv = pressure_volume(water, m, vol, inv_rho0);
+        // SAFETY: a location's nodes and element are ids of `mesh`, which the buffer covers.
+        unsafe {
+            scatter_point(
+                &mut a.node,
+                &mut a.elem,
+                &loc.nodes,
+                &loc.weights,
+                loc.elem,
+                m,
+                vol,
+                parts.v[p] * m,
+                pv,
+                &mut elements,
+            )
+        };
+        locs.elem.push(loc.elem as u32);
+        locs.weights.push(loc.weights);
+    }
+    a.nodes = a.nodes.union(Span::nodes_of(elements, mesh));
+    a.elems = a.elems.union(elements);
+}
+
 /// Step 1, the sums: adds the scatter buffers into the nodal mass, momentum
 /// and volume and the element sums, and records the active spans.
 pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elems: &mut Elements) {
@@ -502,7 +575,7 @@ pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elem
         .par_iter_mut()
         .zip(grid.momentum[r.clone()].par_iter_mut())
         .zip(grid.volume[r].par_iter_mut());
-    out.enumerate().with_min_len(4096).for_each(|(i, ((m, p), v))| {
+    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, ((m, p), v))| {
         let mut s = acc[0].node[lo + i];
         for a in &acc[1..] {
             let t = &a.node[lo + i];
@@ -521,7 +594,7 @@ pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elem
         .par_iter_mut()
         .zip(elems.mass[r.clone()].par_iter_mut())
         .zip(elems.pv[r].par_iter_mut());
-    out.enumerate().with_min_len(4096).for_each(|(i, ((v, m), pv))| {
+    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, ((v, m), pv))| {
         let mut s = acc[0].elem[lo + i];
         for a in &acc[1..] {
             let t = &a.elem[lo + i];
@@ -609,7 +682,7 @@ pub fn element_densities(water: &Water, smooth_pressure: bool, elems: &mut Eleme
         .par_iter_mut()
         .zip(elems.smoothed_density[r].par_iter_mut())
         .zip(sums)
-        .with_min_len(4096)
+        .with_min_len(PAR_MIN)
         .for_each(|((f, rho), (((&s, &filled), &m), &v))| {
             *f = 1.0 / (1.0 + s);
             if smooth_pressure && filled {
