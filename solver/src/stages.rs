@@ -9,7 +9,9 @@ use std::time::Instant;
 /// The stages of [`crate::Simulation::step`] as the timing splits them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
-    /// Step 1: points to nodes and element sums.
+    /// Step 1: the sums of the per-thread mapping buffers (the points were
+    /// mapped by the previous step's position pass) and the element
+    /// classification.
     Mapping,
     /// Nodal velocities and accelerations with wall and inflow conditions,
     /// outflow tractions (steps 2–3 and 5 on the nodes).
@@ -20,7 +22,8 @@ pub enum Stage {
     VelocityUpdate,
     /// Step 6: volumetric strain increments and their smoothing.
     Smoothing,
-    /// Step 7: positions, density, free-surface and cavitation rules.
+    /// Step 7: positions, density, free-surface and cavitation rules, and
+    /// the mapping of the moved points for the next step.
     PositionUpdate,
     /// Step 8 and the rest: monitor, point removal and creation, sorting.
     Other,
