@@ -359,21 +359,6 @@ impl Locations {
         permute(&mut self.weights, order, &mut self.tmp_weights);
     }
 
-    /// Keeps the locations whose flag is zero, in order, as
-    /// [`Particles::retain_unflagged`] keeps the points.
-    pub fn retain_unflagged(&mut self, flags: &[u8]) {
-        let mut w = 0;
-        for r in 0..self.elem.len() {
-            if flags[r] == 0 {
-                self.elem[w] = self.elem[r];
-                self.weights[w] = self.weights[r];
-                w += 1;
-            }
-        }
-        self.elem.truncate(w);
-        self.weights.truncate(w);
-    }
-
     /// `n` locations on a mesh with `slots` element slots (new ones at element 0).
     fn reset(&mut self, n: usize, slots: usize) {
         assert!(slots > 0 && slots <= u32::MAX as usize, "element slots must fit a u32");
