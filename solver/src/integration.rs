@@ -12,8 +12,10 @@
 //! * **partly filled** element (the free surface): the points themselves,
 //!   `Σ σ_p V_p`, so an element that is half empty carries half the force.
 //!
-//! The pressure part comes from the points (`Σ V_p p_p`, summed during the
-//! mapping); the viscous part `2 μ dev(ε̇)` from the velocity gradient of the
+//! The pressure part comes from the points: their volume-averaged pressure
+//! `Σ V_p p_p / Σ V_p`, which for the linear equation of state is the
+//! pressure of the element's mean density `Σ m_p / Σ V_p` (both sums are
+//! made during the mapping); the viscous part `2 μ dev(ε̇)` from the velocity gradient of the
 //! nodal velocities, which is the same for every point of the element.
 
 use nalgebra::SMatrix;
@@ -118,7 +120,7 @@ pub fn internal_force<const D: usize>(
     let k = acc.len();
     let size = n.div_ceil(k.max(1));
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
-    assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.pv.len() >= ne && elems.filled.len() >= ne);
+    assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.mass.len() >= ne && elems.filled.len() >= ne);
     acc.par_iter_mut().enumerate().for_each(|(t, a)| {
         a.force[a.force_nodes.range()].fill(Vector::<D>::zeros());
         assert!(a.force.len() >= nn);
@@ -142,7 +144,10 @@ pub fn internal_force<const D: usize>(
             } else {
                 None
             };
-            let f = element_force(water, rule.weight(elems, e), elems.pv[e] / vol, l.as_ref(), grads);
+            // The volume-averaged point pressure Σ V p / Σ V: with a linear equation
+            // of state, the pressure of the mean density Σ m / Σ V.
+            let p = water.pressure(elems.mass[e] / vol);
+            let f = element_force(water, rule.weight(elems, e), p, l.as_ref(), grads);
             for j in 0..=D {
                 // SAFETY: as above.
                 *unsafe { a.force.get_unchecked_mut(nodes[j]) } += f[j];
@@ -201,13 +206,13 @@ mod tests {
         }
         let n = mesh.element_slots();
         let ve = mesh.element_volume();
+        let water = Water::new(&MaterialSpec::default());
         let mut elems = Elements::new(n);
         for e in 0..n {
             elems.volume[e] = ve;
-            elems.pv[e] = ve * 100.0;
+            elems.mass[e] = water.density_for(100.0) * ve;
             elems.filled[e] = true;
         }
-        let water = Water::new(&MaterialSpec::default());
         let rule = IntegrationRule { mixed: true, filled_volume: 0.9 * ve, element_volume: ve };
         let vel = vec![Vector::<2>::zeros(); mesh.node_count()];
         let mut f = vec![Vector::<2>::zeros(); mesh.node_count()];

@@ -353,7 +353,7 @@ impl<const D: usize> Simulation<D> {
 
         // 1. Map point mass, momentum and volume to the nodes; element sums.
         if !self.mapped {
-            transfer::map_to_grid(mesh, &self.water, &self.particles, &mut self.locs, &mut self.acc);
+            transfer::map_to_grid(mesh, &self.particles, &mut self.locs, &mut self.acc);
         }
         transfer::reduce_mapping(&self.acc, &mut self.grid, &mut self.elems);
         classify(
@@ -480,7 +480,7 @@ impl<const D: usize> Simulation<D> {
             inflow.advance(&mut self.particles, t1, dt);
         }
         if self.particles.len() != before {
-            transfer::map_new_points(mesh, &self.water, &self.particles, before, &mut self.locs, &mut self.acc[0]);
+            transfer::map_new_points(mesh, &self.particles, before, &mut self.locs, &mut self.acc[0]);
         }
         // Sorting reorders the points, not their sums: the locations follow.
         let sort_every = self.scene.integration.sort_interval as u64;
@@ -984,7 +984,7 @@ mod tests {
         let mut acc = vec![Accum::<D>::new(nodes, slots)];
         let mut locs = Locations::default();
         let (mut grid, mut elems) = (Grid::<D>::new(nodes), Elements::new(slots));
-        transfer::map_to_grid(mesh, &sim.water, &sim.particles, &mut locs, &mut acc);
+        transfer::map_to_grid(mesh, &sim.particles, &mut locs, &mut acc);
         transfer::reduce_mapping(&acc, &mut grid, &mut elems);
         let (mut fgrid, mut felems) = (Grid::<D>::new(nodes), Elements::new(slots));
         transfer::reduce_mapping(&sim.acc, &mut fgrid, &mut felems);
@@ -1000,7 +1000,6 @@ mod tests {
             rel(&px, &fpx),
             rel(&elems.volume, &felems.volume),
             rel(&elems.mass, &felems.mass),
-            rel(&elems.pv, &felems.pv),
         ]
         .into_iter()
         .fold(0.0, f64::max)

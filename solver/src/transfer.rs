@@ -4,9 +4,9 @@
 //!   `x += Δt Σ N v`, density from the (smoothed) volumetric strain increment
 //!   of the element, free-surface and cavitation rules, where each point ends
 //!   up; then, at the new position, point mass, momentum and volume to the
-//!   nodes with the linear shape functions, and point volume, mass and
-//!   pressure·volume summed per element for the next step's integration and
-//!   smoothing. Fusing the two saves a pass over the points and a location.
+//!   nodes with the linear shape functions, and point volume and mass
+//!   summed per element for the next step's integration and smoothing.
+//!   Fusing the two saves a pass over the points and a location.
 //! * [`map_to_grid`] (step 1 from scratch): the same mapping, for the first
 //!   step and after points were added or reordered.
 //! * [`update_velocities`] (steps 4–5): `v += Δt Σ N a`, then the updated
@@ -105,16 +105,17 @@ impl<const D: usize> NodeSum<D> {
     };
 }
 
-/// What one thread's points mapped to one element: Σ V, Σ m, Σ V p.
+/// What one thread's points mapped to one element: Σ V and Σ m. (Σ V p
+/// needs no sum of its own: the equation of state is linear, so it is
+/// `K (Σ m / ρ0 − Σ V)`.)
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct ElemSum {
     volume: f64,
     mass: f64,
-    pv: f64,
 }
 
 impl ElemSum {
-    const ZERO: Self = ElemSum { volume: 0.0, mass: 0.0, pv: 0.0 };
+    const ZERO: Self = ElemSum { volume: 0.0, mass: 0.0 };
 }
 
 /// One thread's scatter targets. Every buffer is zero outside the span
@@ -263,8 +264,6 @@ pub struct Elements {
     pub volume: Vec<f64>,
     /// Σ m_p.
     pub mass: Vec<f64>,
-    /// Σ V_p p_p.
-    pub pv: Vec<f64>,
     /// Volumetric strain increment of the step (smoothed where smoothing applies).
     pub strain: Vec<f64>,
     /// Whether the element counts as filled this step (see [`crate::integration::classify`]).
@@ -273,8 +272,8 @@ pub struct Elements {
     pub compression: Vec<f64>,
     /// New density of the points of a filled element under pressure smoothing.
     pub smoothed_density: Vec<f64>,
-    /// Element slots that can hold points this step (`volume`, `mass` and `pv`
-    /// are zero outside).
+    /// Element slots that can hold points this step (`volume` and `mass` are
+    /// zero outside).
     pub active: Span,
     /// Slots `filled` was last written over (it is false outside).
     pub(crate) classified: Span,
@@ -286,7 +285,6 @@ impl Elements {
         Elements {
             volume: vec![0.0; n],
             mass: vec![0.0; n],
-            pv: vec![0.0; n],
             strain: vec![0.0; n],
             filled: vec![false; n],
             compression: vec![1.0; n],
@@ -417,7 +415,7 @@ fn locate<const D: usize>(mesh: &GridMesh<D>, x: &Vector<D>) -> Location {
 }
 
 /// Adds one point's mass, momentum and volume to the nodes of its element
-/// and its volume, mass and pressure·volume to the element sums.
+/// and its volume and mass to the element sums.
 ///
 /// # Safety
 /// The nodes are below `node.len()` and `e` below `elem.len()`.
@@ -432,7 +430,6 @@ unsafe fn scatter_point<const D: usize>(
     m: f64,
     vol: f64,
     mv: Vector<D>,
-    pv: f64,
     elem_span: &mut Span,
 ) {
     for j in 0..=D {
@@ -447,14 +444,6 @@ unsafe fn scatter_point<const D: usize>(
     let s = unsafe { at_mut(elem, e) };
     s.volume += vol;
     s.mass += m;
-    s.pv += pv;
-}
-
-/// `V p` of a point of mass `m` and volume `V`: `(m/ρ) K (ρ/ρ0 − 1) =
-/// K (m/ρ0 − V)`, without a second division.
-#[inline(always)]
-fn pressure_volume(water: &Water, m: f64, vol: f64, inv_rho0: f64) -> f64 {
-    water.bulk * (m * inv_rho0 - vol)
 }
 
 /// Step 1 from scratch: locates every point, keeps its location, and maps it
@@ -463,7 +452,6 @@ fn pressure_volume(water: &Water, m: f64, vol: f64, inv_rho0: f64) -> f64 {
 /// [`reduce_mapping`] then sums the buffers.
 pub fn map_to_grid<const D: usize>(
     mesh: &GridMesh<D>,
-    water: &Water,
     parts: &Particles<D>,
     locs: &mut Locations,
     acc: &mut [Accum<D>],
@@ -472,7 +460,6 @@ pub fn map_to_grid<const D: usize>(
     locs.reset(n, mesh.element_slots());
     let k = acc.len();
     let size = n.div_ceil(k.max(1)).max(1);
-    let inv_rho0 = 1.0 / water.rho0;
     for a in acc.iter_mut() {
         a.clear_mapping();
         covers(&a.node, mesh.node_count(), "node buffer");
@@ -488,11 +475,8 @@ pub fn map_to_grid<const D: usize>(
             for ((le, lw), (((x, v), &m), &rho)) in elem.iter_mut().zip(weights.iter_mut()).zip(points) {
                 let loc = locate(mesh, x);
                 let vol = m / rho;
-                let pv = pressure_volume(water, m, vol, inv_rho0);
                 // SAFETY: a location's nodes and element are ids of `mesh`, which the buffers cover.
-                unsafe {
-                    scatter_point(node, esum, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, pv, &mut elements)
-                };
+                unsafe { scatter_point(node, esum, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, &mut elements) };
                 *le = loc.elem as u32;
                 *lw = loc.weights;
             }
@@ -507,7 +491,6 @@ pub fn map_to_grid<const D: usize>(
 /// mapping stays valid, so new points cost their own mapping only.
 pub fn map_new_points<const D: usize>(
     mesh: &GridMesh<D>,
-    water: &Water,
     parts: &Particles<D>,
     first: usize,
     locs: &mut Locations,
@@ -516,13 +499,11 @@ pub fn map_new_points<const D: usize>(
     locs.check(first, mesh);
     covers(&a.node, mesh.node_count(), "node buffer");
     covers(&a.elem, mesh.element_slots(), "element buffer");
-    let inv_rho0 = 1.0 / water.rho0;
     let mut elements = Span::EMPTY;
     for p in first..parts.len() {
         let loc = locate(mesh, &parts.x[p]);
         let (m, rho) = (parts.mass[p], parts.density[p]);
         let vol = m / rho;
-        let pv = pressure_volume(water, m, vol, inv_rho0);
         // SAFETY: a location's nodes and element are ids of `mesh`, which the buffer covers.
         unsafe {
             scatter_point(
@@ -534,7 +515,6 @@ pub fn map_new_points<const D: usize>(
                 m,
                 vol,
                 parts.v[p] * m,
-                pv,
                 &mut elements,
             )
         };
@@ -572,22 +552,17 @@ pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elem
     });
     zero_outside(&mut elems.volume, elems.active, elements, 0.0);
     zero_outside(&mut elems.mass, elems.active, elements, 0.0);
-    zero_outside(&mut elems.pv, elems.active, elements, 0.0);
     let r = elements.range();
     let lo = r.start;
-    let out = elems.volume[r.clone()]
-        .par_iter_mut()
-        .zip(elems.mass[r.clone()].par_iter_mut())
-        .zip(elems.pv[r].par_iter_mut());
-    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, ((v, m), pv))| {
+    let out = elems.volume[r.clone()].par_iter_mut().zip(elems.mass[r].par_iter_mut());
+    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, (v, m))| {
         let mut s = acc[0].elem[lo + i];
         for a in &acc[1..] {
             let t = &a.elem[lo + i];
             s.volume += t.volume;
             s.mass += t.mass;
-            s.pv += t.pv;
         }
-        (*v, *m, *pv) = (s.volume, s.mass, s.pv);
+        (*v, *m) = (s.volume, s.mass);
     });
     grid.active = nodes;
     elems.active = elements;
@@ -766,7 +741,7 @@ pub fn move_points<const D: usize>(
     acc: &mut [Accum<D>],
 ) -> PassStats {
     let n = parts.len();
-    let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
+    let (mesh, elems) = (inp.mesh, inp.elems);
     locs.check(n, mesh);
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     covers(inp.velocity, nn, "velocities");
@@ -819,7 +794,6 @@ pub fn move_points<const D: usize>(
                 // by `move_block` from `locate`), which the buffers cover.
                 unsafe {
                     map_block(
-                        water,
                         &elem[b.clone()],
                         &weights[b.clone()],
                         &flags[b.clone()],
@@ -944,7 +918,6 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, v: &
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn map_block<const D: usize>(
-    water: &Water,
     elem: &[u32],
     weights: &[[f64; MAX_NODES]],
     flags: &[u8],
@@ -957,18 +930,16 @@ unsafe fn map_block<const D: usize>(
     elements: &mut Span,
 ) {
     let points = v.iter().zip(mass).zip(density);
-    let inv_rho0 = 1.0 / water.rho0;
     for (((&e, w), &flag), ((v, &m), &r)) in elem.iter().zip(weights).zip(flags).zip(points) {
         if flag != 0 {
             continue;
         }
         let e = e as usize;
         let vol = m / r;
-        let pv = pressure_volume(water, m, vol, inv_rho0);
         // SAFETY: the caller's contract.
         unsafe {
             let (nd, _) = mesh.element_unchecked(e);
-            scatter_point(node, esum, &nd, w, e, m, vol, v * m, pv, elements);
+            scatter_point(node, esum, &nd, w, e, m, vol, v * m, elements);
         }
     }
 }
