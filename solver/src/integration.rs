@@ -88,18 +88,6 @@ pub fn classify<const D: usize>(
     });
 }
 
-/// Velocity gradient `L = Σ v_k ⊗ ∇N_k` of element `e`.
-#[inline]
-pub fn velocity_gradient<const D: usize>(mesh: &GridMesh<D>, e: usize, velocity: &[Vector<D>]) -> SMatrix<f64, D, D> {
-    let nodes = mesh.element_nodes(e);
-    let grads = mesh.element_grads(e);
-    let mut l = SMatrix::<f64, D, D>::zeros();
-    for k in 0..=D {
-        l += velocity[nodes[k]] * grads[k].transpose();
-    }
-    l
-}
-
 /// Adds `−Σ_e Bᵀ σ_e w_e` to `force` for every element holding points.
 ///
 /// The active element slots ([`Elements::active`]) are split into one

@@ -336,11 +336,6 @@ impl Locations {
         self.elem.is_empty()
     }
 
-    /// Element of point `i`.
-    pub fn element(&self, i: usize) -> usize {
-        self.elem[i] as usize
-    }
-
     /// Removes the locations at `indices` as [`Particles::swap_remove_sorted`]
     /// removes the points.
     pub fn swap_remove_sorted(&mut self, indices: &[u32]) {
