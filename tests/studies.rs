@@ -6,19 +6,18 @@ fn mpflow() -> Command {
     Command::new(env!("CARGO_BIN_EXE_mpflow"))
 }
 
+/// Runs `mpflow study ARGS --out DIR --report DIR/REPORT` and returns the report's rows.
+fn run_study(args: &[&str], dir: &std::path::Path, report: &str) -> Vec<serde_json::Value> {
+    let report = dir.join(report);
+    let out = mpflow().arg("study").args(args).arg("--out").arg(dir).arg("--report").arg(&report).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap()
+}
+
 #[test]
 fn stability_study_short_budgets() {
     let dir = tempfile::tempdir().unwrap();
-    let report = dir.path().join("stability.json");
-    let out = mpflow()
-        .args(["study", "stability", "--max-steps", "400", "--out"])
-        .arg(dir.path())
-        .arg("--report")
-        .arg(&report)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let rows: Vec<serde_json::Value> = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let rows = run_study(&["stability", "--max-steps", "400"], dir.path(), "stability.json");
     assert!(rows.len() >= 20);
     for r in &rows {
         let name = r["name"].as_str().unwrap();
@@ -51,17 +50,8 @@ fn stability_study_short_budgets() {
 #[test]
 fn convergence_study_writes_table_csv_and_plot() {
     let dir = tempfile::tempdir().unwrap();
-    let report = dir.path().join("rows.json");
-    let out = mpflow()
-        .args(["study", "convergence", "hydrostatic-column", "--cells", "0.02,0.01", "--ppe", "3,4"])
-        .args(["--set", "time.end=0.01", "--threads", "1", "--out"])
-        .arg(dir.path())
-        .arg("--report")
-        .arg(&report)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let rows: Vec<serde_json::Value> = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let args = ["convergence", "hydrostatic-column", "--cells", "0.02,0.01", "--ppe", "3,4"];
+    let rows = run_study(&[&args[..], &["--set", "time.end=0.01", "--threads", "1"]].concat(), dir.path(), "rows.json");
     assert_eq!(rows.len(), 4);
     for r in &rows {
         assert!(r["wall_seconds"].as_f64().unwrap() > 0.0);
