@@ -233,7 +233,7 @@ impl<const D: usize> Simulation<D> {
             mapped: false,
             particles,
             grid: Grid::new(nodes),
-            elems: Elements::new(slots),
+            elems: Elements::new::<D>(slots),
             acc: (0..threads).map(|_| Accum::new(nodes, slots)).collect(),
             smoothing: SmoothingScratch::new(nodes),
             sort: SortScratch::default(),
@@ -403,17 +403,10 @@ impl<const D: usize> Simulation<D> {
         grid::nodal_accelerations(&mut self.grid, nodes, &self.gravity, inflow_a);
         clock.lap(&mut self.stage_times, Stage::Boundaries);
 
-        // 4. Point velocities v += Δt Σ N a (with pressure smoothing), and the
-        //    updated momentum mapped back to the nodes.
-        transfer::update_velocities(
-            mesh,
-            &mut self.particles,
-            &self.locs,
-            &self.grid.accel,
-            dt,
-            &mut self.acc,
-            &mut self.grid.momentum,
-        );
+        // 4–5. The momentum the points map back once their velocities are
+        //      updated (v += Δt Σ N a, done with the position update below),
+        //      from the points' consistent mass matrix: no pass over the points.
+        transfer::remap_momentum(mesh, &self.elems, dt, &mut self.acc, &mut self.grid);
         clock.lap(&mut self.stage_times, Stage::VelocityUpdate);
         let inflows = &self.bounds.inflows;
         grid::nodal_velocities(&mut self.grid, nodes, |i| inflows[i].velocity(t1));
@@ -432,13 +425,15 @@ impl<const D: usize> Simulation<D> {
         transfer::element_densities(&self.water, smooth_pressure, &mut self.elems);
         clock.lap(&mut self.stage_times, Stage::Smoothing);
 
-        // 5, 7, 8. Positions x += Δt Σ N v; density ρ /= (1 + Δε_vol) and with it
+        // 4, 5, 7, 8. Point velocities v += Δt Σ N a; positions x += Δt Σ N v;
+        //          density ρ /= (1 + Δε_vol) and with it
         //          the pressure; free-surface and cavitation rules; and step 1
         //          of the next step, mapping at the new positions.
         let inputs = PositionInputs {
             mesh,
             water: &self.water,
             velocity: &self.grid.velocity,
+            accel: &self.grid.accel,
             node_volume: &self.grid.volume,
             full_volume: &nodes.full_volume,
             elems: &self.elems,
@@ -983,10 +978,10 @@ mod tests {
         let (nodes, slots) = (mesh.node_count(), mesh.element_slots());
         let mut acc = vec![Accum::<D>::new(nodes, slots)];
         let mut locs = Locations::default();
-        let (mut grid, mut elems) = (Grid::<D>::new(nodes), Elements::new(slots));
+        let (mut grid, mut elems) = (Grid::<D>::new(nodes), Elements::new::<D>(slots));
         transfer::map_to_grid(mesh, &sim.particles, &mut locs, &mut acc);
         transfer::reduce_mapping(&acc, &mut grid, &mut elems);
-        let (mut fgrid, mut felems) = (Grid::<D>::new(nodes), Elements::new(slots));
+        let (mut fgrid, mut felems) = (Grid::<D>::new(nodes), Elements::new::<D>(slots));
         transfer::reduce_mapping(&sim.acc, &mut fgrid, &mut felems);
         let rel = |a: &[f64], b: &[f64]| {
             let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(f64::MIN_POSITIVE);
@@ -1000,6 +995,7 @@ mod tests {
             rel(&px, &fpx),
             rel(&elems.volume, &felems.volume),
             rel(&elems.mass, &felems.mass),
+            rel(&elems.edge_mass, &felems.edge_mass),
         ]
         .into_iter()
         .fold(0.0, f64::max)

@@ -76,6 +76,15 @@ impl Span {
             Span::EMPTY
         }
     }
+    /// The span of the entries of items `lo..hi` stored `n` entries per item.
+    #[inline]
+    pub fn scaled(self, n: usize) -> Span {
+        if self.lo < self.hi {
+            Span { lo: self.lo * n, hi: self.hi * n }
+        } else {
+            Span::EMPTY
+        }
+    }
     /// The indices, empty for an empty span.
     #[inline]
     pub fn range(self) -> std::ops::Range<usize> {
@@ -127,9 +136,11 @@ pub struct Accum<const D: usize> {
     /// Nodes written in `node`.
     nodes: Span,
     elem: Vec<ElemSum>,
-    /// Element slots written in `elem`.
+    /// Σ m N_i N_j of every element slot ([`Elements::edge_mass`] layout).
+    edge_mass: Vec<f64>,
+    /// Element slots written in `elem` and `edge_mass`.
     elems: Span,
-    /// Internal force scatter target ([`crate::integration::internal_force`]).
+    /// Internal force and momentum remap scatter target ([`crate::integration::internal_force`]).
     pub(crate) force: Vec<Vector<D>>,
     /// Nodes written in `force`.
     pub(crate) force_nodes: Span,
@@ -142,6 +153,7 @@ impl<const D: usize> Accum<D> {
             node: vec![NodeSum::ZERO; nodes],
             nodes: Span::EMPTY,
             elem: vec![ElemSum::ZERO; elements],
+            edge_mass: vec![0.0; elements * edges(D)],
             elems: Span::EMPTY,
             force: vec![Vector::<D>::zeros(); nodes],
             force_nodes: Span::EMPTY,
@@ -152,37 +164,10 @@ impl<const D: usize> Accum<D> {
     fn clear_mapping(&mut self) {
         self.node[self.nodes.range()].fill(NodeSum::ZERO);
         self.elem[self.elems.range()].fill(ElemSum::ZERO);
+        self.edge_mass[self.elems.scaled(edges(D)).range()].fill(0.0);
         self.nodes = Span::EMPTY;
         self.elems = Span::EMPTY;
     }
-}
-
-/// Writes `Σ_t get(acc[t], i)` into `out[i]` for `i` in `span`, which covers
-/// every buffer's written span (each buffer is zero outside its own), and
-/// zeroes what `out` held from `before` outside `span`. The sum runs in
-/// buffer order, as a plain loop over the buffers would.
-fn reduce<T, const D: usize>(
-    out: &mut [T],
-    before: Span,
-    span: Span,
-    acc: &[Accum<D>],
-    zero: T,
-    get: impl Fn(&Accum<D>, usize) -> T + Sync,
-) where
-    T: Copy + Send + Sync + std::ops::Add<Output = T>,
-{
-    zero_outside(out, before, span, zero);
-    let r = span.range();
-    let lo = r.start;
-    let (first, rest) = acc.split_first().expect("at least one buffer");
-    out[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, o)| {
-        let i = lo + i;
-        let mut s = get(first, i);
-        for a in rest {
-            s = s + get(a, i);
-        }
-        *o = s;
-    });
 }
 
 /// Zeroes `v` over `before` where it lies outside `now`.
@@ -200,7 +185,9 @@ pub(crate) fn zero_outside<T: Copy>(v: &mut [T], before: Span, now: Span, zero: 
     }
 }
 
-/// Like [`reduce`], but adds the sum to `out` over `span` and leaves the rest.
+/// Adds `Σ_t get(acc[t], i)` to `out[i]` for `i` in `span`, which covers
+/// every buffer's written span (each buffer is zero outside its own), in
+/// buffer order.
 pub(crate) fn reduce_add<T, const D: usize>(
     out: &mut [T],
     span: Span,
@@ -257,6 +244,12 @@ impl<const D: usize> Grid<D> {
     }
 }
 
+/// Edges of a simplex in `d` dimensions (pairs of its `d + 1` nodes): 3 in
+/// 2D, 6 in 3D, the stride of [`Elements::edge_mass`].
+pub const fn edges(d: usize) -> usize {
+    d * (d + 1) / 2
+}
+
 /// Per-element sums of one step.
 #[derive(Debug, Clone)]
 pub struct Elements {
@@ -264,6 +257,12 @@ pub struct Elements {
     pub volume: Vec<f64>,
     /// Σ m_p.
     pub mass: Vec<f64>,
+    /// The off-diagonal part of the points' consistent mass matrix,
+    /// `Σ_p m_p N_i N_j` for the node pairs `i < j` of the element (row by
+    /// row: 01, 02, 12 in 2D; 01, 02, 03, 12, 13, 23 in 3D; [`edges`]
+    /// entries per element). With the lumped mass it gives the momentum the
+    /// points map back once their velocities are updated ([`remap_momentum`]).
+    pub edge_mass: Vec<f64>,
     /// Volumetric strain increment of the step (smoothed where smoothing applies).
     pub strain: Vec<f64>,
     /// Whether the element counts as filled this step (see [`crate::integration::classify`]).
@@ -280,11 +279,12 @@ pub struct Elements {
 }
 
 impl Elements {
-    /// Zeroed sums for `n` element slots, all of them active.
-    pub fn new(n: usize) -> Self {
+    /// Zeroed sums for `n` element slots of a `D`-dimensional mesh, all of them active.
+    pub fn new<const D: usize>(n: usize) -> Self {
         Elements {
             volume: vec![0.0; n],
             mass: vec![0.0; n],
+            edge_mass: vec![0.0; n * edges(D)],
             strain: vec![0.0; n],
             filled: vec![false; n],
             compression: vec![1.0; n],
@@ -410,15 +410,17 @@ fn locate<const D: usize>(mesh: &GridMesh<D>, x: &Vector<D>) -> Location {
 }
 
 /// Adds one point's mass, momentum and volume to the nodes of its element
-/// and its volume and mass to the element sums.
+/// and its volume, mass and consistent mass to the element sums.
 ///
 /// # Safety
-/// The nodes are below `node.len()` and `e` below `elem.len()`.
+/// The nodes are below `node.len()`, `e` below `elem.len()`, and
+/// `edge_mass` holds [`edges`]`(D)` entries for each of `elem`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn scatter_point<const D: usize>(
     node: &mut [NodeSum<D>],
     elem: &mut [ElemSum],
+    edge_mass: &mut [f64],
     nodes: &[usize; MAX_NODES],
     w: &[f64; MAX_NODES],
     e: usize,
@@ -439,6 +441,18 @@ unsafe fn scatter_point<const D: usize>(
     let s = unsafe { at_mut(elem, e) };
     s.volume += vol;
     s.mass += m;
+    let n = edges(D);
+    debug_assert!((e + 1) * n <= edge_mass.len());
+    // SAFETY: the caller's contract (`edge_mass` has `n` entries per element).
+    let em = unsafe { edge_mass.get_unchecked_mut(e * n..(e + 1) * n) };
+    let mut k = 0;
+    for i in 0..D {
+        let mwi = m * w[i];
+        for j in i + 1..=D {
+            em[k] += mwi * w[j];
+            k += 1;
+        }
+    }
 }
 
 /// Step 1 from scratch: locates every point, keeps its location, and maps it
@@ -459,11 +473,13 @@ pub fn map_to_grid<const D: usize>(
         a.clear_mapping();
         covers(&a.node, mesh.node_count(), "node buffer");
         covers(&a.elem, mesh.element_slots(), "element buffer");
+        covers(&a.edge_mass, mesh.element_slots() * edges(D), "edge mass buffer");
+        covers(&a.edge_mass, mesh.element_slots() * edges(D), "edge mass buffer");
     }
     locs.elem.par_chunks_mut(size).zip(locs.weights.par_chunks_mut(size)).zip(acc.par_iter_mut()).enumerate().for_each(
         |(t, ((elem, weights), a))| {
             let mut elements = Span::EMPTY;
-            let (node, esum) = (&mut a.node[..], &mut a.elem[..]);
+            let (node, esum, mm) = (&mut a.node[..], &mut a.elem[..], &mut a.edge_mass[..]);
             let r = t * size..t * size + elem.len();
             let points =
                 parts.x[r.clone()].iter().zip(&parts.v[r.clone()]).zip(&parts.mass[r.clone()]).zip(&parts.density[r]);
@@ -471,7 +487,9 @@ pub fn map_to_grid<const D: usize>(
                 let loc = locate(mesh, x);
                 let vol = m / rho;
                 // SAFETY: a location's nodes and element are ids of `mesh`, which the buffers cover.
-                unsafe { scatter_point(node, esum, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, &mut elements) };
+                unsafe {
+                    scatter_point(node, esum, mm, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, &mut elements)
+                };
                 *le = loc.elem as u32;
                 *lw = loc.weights;
             }
@@ -494,6 +512,7 @@ pub fn map_new_points<const D: usize>(
     locs.check(first, mesh);
     covers(&a.node, mesh.node_count(), "node buffer");
     covers(&a.elem, mesh.element_slots(), "element buffer");
+    covers(&a.edge_mass, mesh.element_slots() * edges(D), "edge mass buffer");
     let mut elements = Span::EMPTY;
     for p in first..parts.len() {
         let loc = locate(mesh, &parts.x[p]);
@@ -504,6 +523,7 @@ pub fn map_new_points<const D: usize>(
             scatter_point(
                 &mut a.node,
                 &mut a.elem,
+                &mut a.edge_mass,
                 &loc.nodes,
                 &loc.weights,
                 loc.elem,
@@ -559,69 +579,104 @@ pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elem
         }
         (*v, *m) = (s.volume, s.mass);
     });
+    let n = edges(D);
+    zero_outside(&mut elems.edge_mass, elems.active.scaled(n), elements.scaled(n), 0.0);
+    let r = elements.scaled(n).range();
+    let lo = r.start;
+    elems.edge_mass[r].par_chunks_mut(n).enumerate().with_min_len(PAR_MIN).for_each(|(i, out)| {
+        let first = lo + i * n;
+        for (k, o) in out.iter_mut().enumerate() {
+            let mut s = acc[0].edge_mass[first + k];
+            for a in &acc[1..] {
+                s += a.edge_mass[first + k];
+            }
+            *o = s;
+        }
+    });
     grid.active = nodes;
     elems.active = elements;
 }
 
-/// Steps 4–5: updates point velocities from the nodal accelerations and maps
-/// the updated momentum back to `momentum` (the points have not moved since
-/// they were located). Pressure smoothing, which sets the density, is applied
-/// with the density update in [`move_points`].
-#[allow(clippy::too_many_arguments)]
-pub fn update_velocities<const D: usize>(
+/// Step 5, the nodal side of the velocity update: the momentum the points
+/// map back after `v += Δt Σ N a`, without a pass over the points.
+///
+/// The points have not moved since they were mapped, so the updated momentum
+/// of node `i` is `Σ_p N_i m_p (v_p + Δt Σ_j N_j a_j) = p_i + Δt Σ_j M_ij a_j`
+/// with `M_ij = Σ_p m_p N_i N_j` the points' consistent mass matrix. Its rows
+/// sum to the lumped mass `m_i` (the shape functions sum to one), so
+/// `Σ_j M_ij a_j = m_i a_i + Σ_{j≠i} M_ij (a_j − a_i)`: the lumped update plus
+/// a correction along each element edge, from the off-diagonal entries the
+/// mapping summed ([`Elements::edge_mass`]). This adds both to
+/// `grid.momentum` (the mapped momentum); the points' own velocities are
+/// updated in [`move_points`], from the same accelerations. The element
+/// blocks and buffers are those of [`crate::integration::internal_force`].
+pub fn remap_momentum<const D: usize>(
     mesh: &GridMesh<D>,
-    parts: &mut Particles<D>,
-    locs: &Locations,
-    accel: &[Vector<D>],
+    elems: &Elements,
     dt: f64,
     acc: &mut [Accum<D>],
-    momentum: &mut [Vector<D>],
+    grid: &mut Grid<D>,
 ) {
-    let n = parts.len();
-    locs.check(n, mesh);
-    covers(accel, mesh.node_count(), "accelerations");
+    let active = elems.active.range();
+    let (lo, n) = (active.start, active.len());
     let k = acc.len();
-    let size = n.div_ceil(k.max(1)).max(1);
-    // Buffers that get no chunk (fewer points than buffers) must not keep
-    // the mapping's momentum.
-    let used = n.div_ceil(size).min(k);
-    // `momentum` holds the mapping's sum over the buffers' spans.
-    let before = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
+    let size = n.div_ceil(k.max(1));
+    let (nn, ne, s) = (mesh.node_count(), mesh.element_slots(), edges(D));
+    let accel = &grid.accel[..];
+    covers(accel, nn, "accelerations");
+    covers(&elems.mass, ne, "element masses");
+    covers(&elems.edge_mass, ne * s, "element edge masses");
     let zero = Vector::<D>::zeros();
-    for a in &mut acc[used..] {
-        a.node[a.nodes.range()].iter_mut().for_each(|s| s.momentum = zero);
-    }
-    let (mass, elem, weights) = (&parts.mass, &locs.elem, &locs.weights);
-    parts.v.par_chunks_mut(size).zip(acc.par_iter_mut()).enumerate().for_each(|(t, (v, a))| {
-        a.node[a.nodes.range()].iter_mut().for_each(|s| s.momentum = zero);
-        let mut elements = Span::EMPTY;
-        covers(&a.node, mesh.node_count(), "node buffer");
-        let node = &mut a.node[..];
-        let r = t * size..t * size + v.len();
-        for (v, ((&m, &e), w)) in v.iter_mut().zip(mass[r.clone()].iter().zip(&elem[r.clone()]).zip(&weights[r])) {
-            let e = e as usize;
-            // SAFETY: `e` is an element of `mesh` (`locs.check`), its nodes are
-            // nodes of `mesh`, and `accel` and `node` cover them.
+    acc.par_iter_mut().enumerate().for_each(|(t, a)| {
+        a.force[a.force_nodes.range()].fill(zero);
+        covers(&a.force, nn, "force buffer");
+        let force = &mut a.force[..];
+        let mut touched = Span::EMPTY;
+        for e in (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n) {
+            // SAFETY: `e` is an element slot of `mesh`, which the element
+            // fields cover; its nodes are nodes of `mesh`, which `accel` and
+            // `force` cover.
             unsafe {
-                let (nd, _) = mesh.element_unchecked(e);
-                let mut dv = zero;
-                for j in 0..=D {
-                    dv += at(accel, nd[j]) * w[j];
+                if *at(&elems.mass, e) <= 0.0 {
+                    continue;
                 }
-                *v += dv * dt;
-                let mv = *v * m;
+                let (nodes, _) = mesh.element_unchecked(e);
+                let em = elems.edge_mass.get_unchecked(e * s..(e + 1) * s);
+                let mut an = [zero; MAX_NODES];
                 for j in 0..=D {
-                    at_mut(node, nd[j]).momentum += mv * w[j];
+                    an[j] = *at(accel, nodes[j]) * dt;
+                }
+                let mut dp = [zero; MAX_NODES];
+                let mut q = 0;
+                for i in 0..D {
+                    for j in i + 1..=D {
+                        let d = (an[j] - an[i]) * em[q];
+                        dp[i] += d;
+                        dp[j] -= d;
+                        q += 1;
+                    }
+                }
+                for j in 0..=D {
+                    *at_mut(force, nodes[j]) += dp[j];
                 }
             }
-            elements.cover(e, e);
+            touched.cover(e, e);
         }
-        // The points were mapped by this chunking or another one (points were
-        // removed since); the union covers every write either way.
-        a.nodes = a.nodes.union(Span::nodes_of(elements, mesh));
+        a.force_nodes = Span::nodes_of(touched, mesh);
     });
-    let span = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
-    reduce(momentum, before, span, acc, zero, |a, i| a.node[i].momentum);
+    // Every node an element with points touched holds mass, so it lies in
+    // `grid.active`; the buffers are zero elsewhere.
+    let r = grid.active.range();
+    let first = r.start;
+    let (mass, acc) = (&grid.mass[r.clone()], &*acc);
+    grid.momentum[r].par_iter_mut().zip(mass).enumerate().with_min_len(PAR_MIN).for_each(|(i, (p, &m))| {
+        let i = first + i;
+        let mut s = *p + accel[i] * (m * dt);
+        for a in acc {
+            s += a.force[i];
+        }
+        *p = s;
+    });
 }
 
 /// The per-element part of the density update (step 7), computed once per
@@ -708,6 +763,8 @@ pub struct PositionInputs<'a, const D: usize> {
     pub water: &'a Water,
     /// Nodal velocities with conditions applied.
     pub velocity: &'a [Vector<D>],
+    /// Nodal accelerations with conditions applied (the point velocity update).
+    pub accel: &'a [Vector<D>],
     /// Mapped nodal point volume.
     pub node_volume: &'a [f64],
     /// Full volume share of each node.
@@ -740,6 +797,7 @@ pub fn move_points<const D: usize>(
     locs.check(n, mesh);
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     covers(inp.velocity, nn, "velocities");
+    covers(inp.accel, nn, "accelerations");
     covers(inp.node_volume, nn, "node volumes");
     covers(inp.full_volume, nn, "full node volumes");
     covers(&elems.filled, ne, "filled elements");
@@ -753,23 +811,24 @@ pub fn move_points<const D: usize>(
         a.clear_mapping();
         covers(&a.node, nn, "node buffer");
         covers(&a.elem, ne, "element buffer");
+        covers(&a.edge_mass, ne * edges(D), "edge mass buffer");
     }
-    let (v, mass) = (&parts.v, &parts.mass);
+    let mass = &parts.mass;
     parts
         .x
         .par_chunks_mut(size)
+        .zip(parts.v.par_chunks_mut(size))
         .zip(parts.density.par_chunks_mut(size))
         .zip(locs.elem.par_chunks_mut(size))
         .zip(locs.weights.par_chunks_mut(size))
         .zip(flags.par_chunks_mut(size))
         .zip(acc.par_iter_mut())
         .enumerate()
-        .map(|(t, (((((x, density), elem), weights), flags), a))| {
+        .map(|(t, ((((((x, v), density), elem), weights), flags), a))| {
             let mut st = PassStats::empty();
             let mut elements = Span::EMPTY;
-            let (node, esum) = (&mut a.node[..], &mut a.elem[..]);
-            let r = t * size..t * size + x.len();
-            let (v, mass) = (&v[r.clone()], &mass[r]);
+            let (node, esum, mm) = (&mut a.node[..], &mut a.elem[..], &mut a.edge_mass[..]);
+            let mass = &mass[t * size..t * size + x.len()];
             // Moving and mapping are separate loops over blocks small enough
             // to stay in the first-level cache: each loop keeps its values in
             // registers, which one loop doing both could not.
@@ -779,12 +838,13 @@ pub fn move_points<const D: usize>(
                 let b = lo..hi;
                 let block = Block {
                     x: &mut x[b.clone()],
+                    v: &mut v[b.clone()],
                     density: &mut density[b.clone()],
                     elem: &mut elem[b.clone()],
                     weights: &mut weights[b.clone()],
                     flags: &mut flags[b.clone()],
                 };
-                move_block(inp, block, &v[b.clone()], &mut st);
+                move_block(inp, block, &mut st);
                 // SAFETY: the elements in `elem` are elements of `mesh` (kept
                 // by `move_block` from `locate`), which the buffers cover.
                 unsafe {
@@ -798,6 +858,7 @@ pub fn move_points<const D: usize>(
                         mesh,
                         node,
                         esum,
+                        mm,
                         &mut elements,
                     )
                 };
@@ -816,34 +877,38 @@ const MOVE_BLOCK: usize = 512;
 /// The fields [`move_block`] updates, for one block of points.
 struct Block<'a, const D: usize> {
     x: &'a mut [Vector<D>],
+    v: &'a mut [Vector<D>],
     density: &'a mut [f64],
     elem: &'a mut [u32],
     weights: &'a mut [[f64; MAX_NODES]],
     flags: &'a mut [u8],
 }
 
-/// Steps 5–8 for one block: moves the points, updates their density, and
-/// leaves the new location of every point that stays in `elem`/`weights`;
-/// points that leave are flagged instead.
+/// Steps 4–8 for one block: updates the points' velocities, moves the
+/// points, updates their density, and leaves the new location of every point
+/// that stays in `elem`/`weights`; points that leave are flagged instead.
 #[inline(always)]
-fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, v: &[Vector<D>], st: &mut PassStats) {
+fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: &mut PassStats) {
     let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
-    let (velocity, filled, compression, smoothed) =
-        (inp.velocity, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
+    let (velocity, accel, filled, compression, smoothed) =
+        (inp.velocity, inp.accel, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
     let moving = b.x.iter_mut().zip(b.density.iter_mut()).zip(b.elem.iter_mut().zip(b.weights.iter_mut()));
-    for (((x, rho), (le, lw)), (flag, v)) in moving.zip(b.flags.iter_mut().zip(v)) {
+    for (((x, rho), (le, lw)), (flag, v)) in moving.zip(b.flags.iter_mut().zip(b.v.iter_mut())) {
         let e = *le as usize;
         // SAFETY: `e` is an element of `mesh` (`locs.check` in the caller),
         // its nodes are nodes of `mesh`; the node and element fields cover
         // them (asserted by the caller).
-        let (nd, kind, vn, filled, compression, smoothed) = unsafe {
+        let (nd, kind, vn, an, filled, compression, smoothed) = unsafe {
             let (nd, kind) = mesh.element_unchecked(e);
-            let mut vn = Vector::<D>::zeros();
+            let (mut vn, mut an) = (Vector::<D>::zeros(), Vector::<D>::zeros());
             for j in 0..=D {
                 vn += at(velocity, nd[j]) * lw[j];
+                an += at(accel, nd[j]) * lw[j];
             }
-            (nd, kind, vn, *at(filled, e), *at(compression, e), *at(smoothed, e))
+            (nd, kind, vn, an, *at(filled, e), *at(compression, e), *at(smoothed, e))
         };
+        // Step 4 (its nodal side is `remap_momentum`), then step 5.
+        *v += an * inp.dt;
         let old = *x;
         *x += vn * inp.dt;
 
@@ -909,7 +974,8 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, v: &
 ///
 /// # Safety
 /// Every element in `elem` of an unflagged point is an element of `mesh`,
-/// and `node` and `esum` cover the mesh's nodes and element slots.
+/// and `node`, `esum` and `edge_mass` cover the mesh's nodes and element
+/// slots.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn map_block<const D: usize>(
@@ -922,6 +988,7 @@ unsafe fn map_block<const D: usize>(
     mesh: &GridMesh<D>,
     node: &mut [NodeSum<D>],
     esum: &mut [ElemSum],
+    edge_mass: &mut [f64],
     elements: &mut Span,
 ) {
     let points = v.iter().zip(mass).zip(density);
@@ -934,7 +1001,7 @@ unsafe fn map_block<const D: usize>(
         // SAFETY: the caller's contract.
         unsafe {
             let (nd, _) = mesh.element_unchecked(e);
-            scatter_point(node, esum, &nd, w, e, m, vol, v * m, elements);
+            scatter_point(node, esum, edge_mass, &nd, w, e, m, vol, v * m, elements);
         }
     }
 }
@@ -990,5 +1057,82 @@ fn destination<const D: usize>(mesh: &GridMesh<D>, old: &Vector<D>, x: &mut Vect
             *x = fixed;
             Destination::Projected
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` points spread over a `cells`-cube of cell 0.1 m, with masses,
+    /// densities and velocities that differ from point to point.
+    fn scattered<const D: usize>(cells: usize, n: usize) -> (GridMesh<D>, Particles<D>) {
+        let mut mesh = GridMesh::<D>::new(0.1, [0; D], [cells; D]);
+        for c in 0..mesh.cell_count() {
+            mesh.set_kind(c, CellKind::Domain);
+        }
+        let mut seed = 12345u64;
+        let mut unit = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut parts = Particles::with_capacity(n);
+        for _ in 0..n {
+            let x = Vector::<D>::from_fn(|_, _| 0.1 * cells as f64 * (0.001 + 0.998 * unit()));
+            let v = Vector::<D>::from_fn(|_, _| unit() - 0.5);
+            parts.push(x, v, 0.5 + unit(), 990.0 + 20.0 * unit());
+        }
+        (mesh, parts)
+    }
+
+    /// The momentum remapped from the points' consistent mass matrix equals
+    /// the momentum the points map back after `v += Δt Σ N a`, computed
+    /// point by point as the step did before.
+    fn remap_equals_point_remap<const D: usize>() {
+        let (mesh, parts) = scattered::<D>(3, 400);
+        let (nn, ne) = (mesh.node_count(), mesh.element_slots());
+        for threads in [1, 3] {
+            let mut acc: Vec<Accum<D>> = (0..threads).map(|_| Accum::new(nn, ne)).collect();
+            let mut locs = Locations::default();
+            let (mut grid, mut elems) = (Grid::<D>::new(nn), Elements::new::<D>(ne));
+            map_to_grid(&mesh, &parts, &mut locs, &mut acc);
+            reduce_mapping(&acc, &mut grid, &mut elems);
+            for (i, a) in grid.accel.iter_mut().enumerate() {
+                *a = Vector::<D>::from_fn(|d, _| ((i * 7 + d * 3) % 11) as f64 - 5.0);
+            }
+            let dt = 1e-3;
+            let mut expected = vec![Vector::<D>::zeros(); nn];
+            for p in 0..parts.len() {
+                let loc = mesh.locate(&parts.x[p]).unwrap();
+                let mut v = parts.v[p];
+                for j in 0..=D {
+                    v += grid.accel[loc.nodes[j]] * (dt * loc.weights[j]);
+                }
+                for j in 0..=D {
+                    expected[loc.nodes[j]] += v * (parts.mass[p] * loc.weights[j]);
+                }
+            }
+            let mapped = grid.momentum.clone();
+            remap_momentum(&mesh, &elems, dt, &mut acc, &mut grid);
+            let scale = expected.iter().fold(0.0f64, |m, p| m.max(p.amax()));
+            let err = expected.iter().zip(&grid.momentum).fold(0.0f64, |m, (a, b)| m.max((a - b).amax()));
+            assert!(err < 1e-12 * scale, "{D}D, {threads} buffers: remap differs by {err:e} of {scale:e}");
+            // The edge terms matter: the lumped update alone is off by far more.
+            let lumped = (0..nn).fold(0.0f64, |m, i| {
+                let p = mapped[i] + grid.accel[i] * (grid.mass[i] * dt);
+                m.max((p - expected[i]).amax())
+            });
+            assert!(lumped > 1e3 * err.max(1e-15 * scale), "{D}D: lumped update off by only {lumped:e}");
+        }
+    }
+
+    #[test]
+    fn remap_from_the_mass_matrix_equals_the_point_remap_2d() {
+        remap_equals_point_remap::<2>();
+    }
+
+    #[test]
+    fn remap_from_the_mass_matrix_equals_the_point_remap_3d() {
+        remap_equals_point_remap::<3>();
     }
 }
