@@ -1,8 +1,10 @@
 //! The nodal solves of a step (steps 2, 3 and 5 on the nodes): velocity from
 //! momentum, acceleration from force, with the wall and inflow conditions.
 //!
-//! Each is one pass over the nodes, independent per node, run in parallel in
-//! blocks large enough that a small grid does not pay for the threads.
+//! Each is independent per node. The velocity is computed inside the passes
+//! that sum a node's momentum ([`node_velocity`]); the acceleration is a
+//! pass of its own, run in parallel in blocks large enough that a small grid
+//! does not pay for the threads.
 
 use rayon::prelude::*;
 
@@ -10,23 +12,25 @@ use crate::boundary::{NodeConditions, NO_INFLOW};
 use crate::mesh::Vector;
 use crate::transfer::{Grid, PAR_MIN};
 
-/// `v = p / m` at every node (zero where there is no mass), walls applied,
-/// inflow nodes set to their inflow's velocity `inflow_v(i)`.
-pub fn nodal_velocities<const D: usize>(
-    grid: &mut Grid<D>,
+/// The velocity of node `n` with mass `m` and momentum `p`: `p / m` (zero
+/// without mass), walls applied, an inflow node given its inflow's velocity
+/// `inflow_v(i)`. The passes that sum a node's mass and momentum call it
+/// on the way ([`crate::transfer::reduce_mapping`],
+/// [`crate::transfer::remap_momentum`]).
+#[inline]
+pub fn node_velocity<const D: usize>(
     nodes: &NodeConditions,
-    inflow_v: impl Fn(usize) -> Vector<D> + Sync,
-) {
-    let (mass, momentum) = (&grid.mass, &grid.momentum);
-    grid.velocity.par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(n, out)| {
-        let m = mass[n];
-        let mut v = if m > 0.0 { momentum[n] / m } else { Vector::<D>::zeros() };
-        nodes.apply_walls(n, &mut v);
-        if nodes.inflow[n] != NO_INFLOW {
-            v = inflow_v(nodes.inflow[n] as usize);
-        }
-        *out = v;
-    });
+    n: usize,
+    m: f64,
+    p: &Vector<D>,
+    inflow_v: impl Fn(usize) -> Vector<D>,
+) -> Vector<D> {
+    let mut v = if m > 0.0 { p / m } else { Vector::<D>::zeros() };
+    nodes.apply_walls(n, &mut v);
+    if nodes.inflow[n] != NO_INFLOW {
+        v = inflow_v(nodes.inflow[n] as usize);
+    }
+    v
 }
 
 /// `a = F / m + g` at every node (zero where there is no mass), walls

@@ -195,7 +195,7 @@ mod tests {
         let n = mesh.element_slots();
         let ve = mesh.element_volume();
         let water = Water::new(&MaterialSpec::default());
-        let mut elems = Elements::new::<2>(n);
+        let mut elems = Elements::new(n);
         for e in 0..n {
             elems.volume[e] = ve;
             elems.mass[e] = water.density_for(100.0) * ve;

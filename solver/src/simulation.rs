@@ -233,7 +233,7 @@ impl<const D: usize> Simulation<D> {
             mapped: false,
             particles,
             grid: Grid::new(nodes),
-            elems: Elements::new::<D>(slots),
+            elems: Elements::new(slots),
             acc: (0..threads).map(|_| Accum::new(nodes, slots)).collect(),
             smoothing: SmoothingScratch::new(nodes),
             sort: SortScratch::default(),
@@ -355,7 +355,10 @@ impl<const D: usize> Simulation<D> {
         if !self.mapped {
             transfer::map_to_grid(mesh, &self.particles, &mut self.locs, &mut self.acc);
         }
-        transfer::reduce_mapping(&self.acc, &mut self.grid, &mut self.elems);
+        // With the nodal velocity (and its kinematic conditions) for the viscous rate.
+        let inflows = &self.bounds.inflows;
+        let velocity = |n, m, p: &Vector<D>| grid::node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t0));
+        transfer::reduce_mapping(&self.acc, &mut self.grid, &mut self.elems, velocity);
         classify(
             mesh,
             &self.rule,
@@ -366,11 +369,6 @@ impl<const D: usize> Simulation<D> {
             &mut self.elems,
         );
         clock.lap(&mut self.stage_times, Stage::Mapping);
-
-        // Nodal velocity with the kinematic conditions (for the viscous rate).
-        let inflows = &self.bounds.inflows;
-        grid::nodal_velocities(&mut self.grid, nodes, |i| inflows[i].velocity(t0));
-        clock.lap(&mut self.stage_times, Stage::Boundaries);
 
         // 2. Internal force (mixed integration) and boundary tractions.
         self.grid.force.fill(Vector::<D>::zeros());
@@ -406,11 +404,11 @@ impl<const D: usize> Simulation<D> {
         // 4–5. The momentum the points map back once their velocities are
         //      updated (v += Δt Σ N a, done with the position update below),
         //      from the points' consistent mass matrix: no pass over the points.
-        transfer::remap_momentum(mesh, &self.elems, dt, &mut self.acc, &mut self.grid);
-        clock.lap(&mut self.stage_times, Stage::VelocityUpdate);
+        //      The nodal velocities follow from it, with the conditions.
         let inflows = &self.bounds.inflows;
-        grid::nodal_velocities(&mut self.grid, nodes, |i| inflows[i].velocity(t1));
-        clock.lap(&mut self.stage_times, Stage::Boundaries);
+        let velocity = |n, m, p: &Vector<D>| grid::node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t1));
+        transfer::remap_momentum(mesh, &self.elems, dt, &mut self.acc, &mut self.grid, velocity);
+        clock.lap(&mut self.stage_times, Stage::VelocityUpdate);
 
         // 6. Volumetric strain increment Δε = B Δu per element, smoothed.
         strain_increments(
@@ -978,11 +976,12 @@ mod tests {
         let (nodes, slots) = (mesh.node_count(), mesh.element_slots());
         let mut acc = vec![Accum::<D>::new(nodes, slots)];
         let mut locs = Locations::default();
-        let (mut grid, mut elems) = (Grid::<D>::new(nodes), Elements::new::<D>(slots));
+        let (mut grid, mut elems) = (Grid::<D>::new(nodes), Elements::new(slots));
         transfer::map_to_grid(mesh, &sim.particles, &mut locs, &mut acc);
-        transfer::reduce_mapping(&acc, &mut grid, &mut elems);
-        let (mut fgrid, mut felems) = (Grid::<D>::new(nodes), Elements::new::<D>(slots));
-        transfer::reduce_mapping(&sim.acc, &mut fgrid, &mut felems);
+        let no_velocity = |_, _, _: &Vector<D>| Vector::<D>::zeros();
+        transfer::reduce_mapping(&acc, &mut grid, &mut elems, no_velocity);
+        let (mut fgrid, mut felems) = (Grid::<D>::new(nodes), Elements::new(slots));
+        transfer::reduce_mapping(&sim.acc, &mut fgrid, &mut felems, no_velocity);
         let rel = |a: &[f64], b: &[f64]| {
             let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(f64::MIN_POSITIVE);
             a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs() / scale))
@@ -995,7 +994,7 @@ mod tests {
             rel(&px, &fpx),
             rel(&elems.volume, &felems.volume),
             rel(&elems.mass, &felems.mass),
-            rel(&elems.edge_mass, &felems.edge_mass),
+            rel(elems.edge_mass.as_flattened(), felems.edge_mass.as_flattened()),
         ]
         .into_iter()
         .fold(0.0, f64::max)

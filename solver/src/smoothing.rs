@@ -163,7 +163,7 @@ mod tests {
         }
         let n_el = mesh.element_slots();
         let ve = mesh.element_volume();
-        let mut elems = Elements::new::<2>(n_el);
+        let mut elems = Elements::new(n_el);
         elems.volume.fill(ve);
         elems.filled.fill(true);
         // Uniform compression v = −0.01 x: Δε = −0.02 Δt everywhere, smoothing keeps it.

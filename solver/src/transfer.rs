@@ -76,15 +76,6 @@ impl Span {
             Span::EMPTY
         }
     }
-    /// The span of the entries of items `lo..hi` stored `n` entries per item.
-    #[inline]
-    pub fn scaled(self, n: usize) -> Span {
-        if self.lo < self.hi {
-            Span { lo: self.lo * n, hi: self.hi * n }
-        } else {
-            Span::EMPTY
-        }
-    }
     /// The indices, empty for an empty span.
     #[inline]
     pub fn range(self) -> std::ops::Range<usize> {
@@ -114,17 +105,19 @@ impl<const D: usize> NodeSum<D> {
     };
 }
 
-/// What one thread's points mapped to one element: Σ V and Σ m. (Σ V p
-/// needs no sum of its own: the equation of state is linear, so it is
-/// `K (Σ m / ρ0 − Σ V)`.)
+/// What one thread's points mapped to one element: Σ V, Σ m and the
+/// off-diagonal consistent mass Σ m N_i N_j ([`Elements::edge_mass`]), in
+/// one cache line. (Σ V p needs no sum of its own: the equation of state is
+/// linear, so it is `K (Σ m / ρ0 − Σ V)`.)
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct ElemSum {
     volume: f64,
     mass: f64,
+    edge: [f64; MAX_EDGES],
 }
 
 impl ElemSum {
-    const ZERO: Self = ElemSum { volume: 0.0, mass: 0.0 };
+    const ZERO: Self = ElemSum { volume: 0.0, mass: 0.0, edge: [0.0; MAX_EDGES] };
 }
 
 /// One thread's scatter targets. Every buffer is zero outside the span
@@ -136,9 +129,7 @@ pub struct Accum<const D: usize> {
     /// Nodes written in `node`.
     nodes: Span,
     elem: Vec<ElemSum>,
-    /// Σ m N_i N_j of every element slot ([`Elements::edge_mass`] layout).
-    edge_mass: Vec<f64>,
-    /// Element slots written in `elem` and `edge_mass`.
+    /// Element slots written in `elem`.
     elems: Span,
     /// Internal force and momentum remap scatter target ([`crate::integration::internal_force`]).
     pub(crate) force: Vec<Vector<D>>,
@@ -153,7 +144,6 @@ impl<const D: usize> Accum<D> {
             node: vec![NodeSum::ZERO; nodes],
             nodes: Span::EMPTY,
             elem: vec![ElemSum::ZERO; elements],
-            edge_mass: vec![0.0; elements * edges(D)],
             elems: Span::EMPTY,
             force: vec![Vector::<D>::zeros(); nodes],
             force_nodes: Span::EMPTY,
@@ -164,7 +154,6 @@ impl<const D: usize> Accum<D> {
     fn clear_mapping(&mut self) {
         self.node[self.nodes.range()].fill(NodeSum::ZERO);
         self.elem[self.elems.range()].fill(ElemSum::ZERO);
-        self.edge_mass[self.elems.scaled(edges(D)).range()].fill(0.0);
         self.nodes = Span::EMPTY;
         self.elems = Span::EMPTY;
     }
@@ -245,10 +234,13 @@ impl<const D: usize> Grid<D> {
 }
 
 /// Edges of a simplex in `d` dimensions (pairs of its `d + 1` nodes): 3 in
-/// 2D, 6 in 3D, the stride of [`Elements::edge_mass`].
+/// 2D, 6 in 3D (the entries of [`Elements::edge_mass`] in use).
 pub const fn edges(d: usize) -> usize {
     d * (d + 1) / 2
 }
+
+/// Room for the edges of a simplex in up to three dimensions.
+pub const MAX_EDGES: usize = edges(3);
 
 /// Per-element sums of one step.
 #[derive(Debug, Clone)]
@@ -259,10 +251,10 @@ pub struct Elements {
     pub mass: Vec<f64>,
     /// The off-diagonal part of the points' consistent mass matrix,
     /// `Σ_p m_p N_i N_j` for the node pairs `i < j` of the element (row by
-    /// row: 01, 02, 12 in 2D; 01, 02, 03, 12, 13, 23 in 3D; [`edges`]
-    /// entries per element). With the lumped mass it gives the momentum the
+    /// row: 01, 02, 12 in 2D; 01, 02, 03, 12, 13, 23 in 3D; the first
+    /// [`edges`] entries used). With the lumped mass it gives the momentum the
     /// points map back once their velocities are updated ([`remap_momentum`]).
-    pub edge_mass: Vec<f64>,
+    pub edge_mass: Vec<[f64; MAX_EDGES]>,
     /// Volumetric strain increment of the step (smoothed where smoothing applies).
     pub strain: Vec<f64>,
     /// Whether the element counts as filled this step (see [`crate::integration::classify`]).
@@ -279,12 +271,12 @@ pub struct Elements {
 }
 
 impl Elements {
-    /// Zeroed sums for `n` element slots of a `D`-dimensional mesh, all of them active.
-    pub fn new<const D: usize>(n: usize) -> Self {
+    /// Zeroed sums for `n` element slots, all of them active.
+    pub fn new(n: usize) -> Self {
         Elements {
             volume: vec![0.0; n],
             mass: vec![0.0; n],
-            edge_mass: vec![0.0; n * edges(D)],
+            edge_mass: vec![[0.0; MAX_EDGES]; n],
             strain: vec![0.0; n],
             filled: vec![false; n],
             compression: vec![1.0; n],
@@ -413,14 +405,12 @@ fn locate<const D: usize>(mesh: &GridMesh<D>, x: &Vector<D>) -> Location {
 /// and its volume, mass and consistent mass to the element sums.
 ///
 /// # Safety
-/// The nodes are below `node.len()`, `e` below `elem.len()`, and
-/// `edge_mass` holds [`edges`]`(D)` entries for each of `elem`.
+/// The nodes are below `node.len()` and `e` below `elem.len()`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn scatter_point<const D: usize>(
     node: &mut [NodeSum<D>],
     elem: &mut [ElemSum],
-    edge_mass: &mut [f64],
     nodes: &[usize; MAX_NODES],
     w: &[f64; MAX_NODES],
     e: usize,
@@ -441,15 +431,11 @@ unsafe fn scatter_point<const D: usize>(
     let s = unsafe { at_mut(elem, e) };
     s.volume += vol;
     s.mass += m;
-    let n = edges(D);
-    debug_assert!((e + 1) * n <= edge_mass.len());
-    // SAFETY: the caller's contract (`edge_mass` has `n` entries per element).
-    let em = unsafe { edge_mass.get_unchecked_mut(e * n..(e + 1) * n) };
     let mut k = 0;
     for i in 0..D {
         let mwi = m * w[i];
         for j in i + 1..=D {
-            em[k] += mwi * w[j];
+            s.edge[k] += mwi * w[j];
             k += 1;
         }
     }
@@ -473,13 +459,11 @@ pub fn map_to_grid<const D: usize>(
         a.clear_mapping();
         covers(&a.node, mesh.node_count(), "node buffer");
         covers(&a.elem, mesh.element_slots(), "element buffer");
-        covers(&a.edge_mass, mesh.element_slots() * edges(D), "edge mass buffer");
-        covers(&a.edge_mass, mesh.element_slots() * edges(D), "edge mass buffer");
     }
     locs.elem.par_chunks_mut(size).zip(locs.weights.par_chunks_mut(size)).zip(acc.par_iter_mut()).enumerate().for_each(
         |(t, ((elem, weights), a))| {
             let mut elements = Span::EMPTY;
-            let (node, esum, mm) = (&mut a.node[..], &mut a.elem[..], &mut a.edge_mass[..]);
+            let (node, esum) = (&mut a.node[..], &mut a.elem[..]);
             let r = t * size..t * size + elem.len();
             let points =
                 parts.x[r.clone()].iter().zip(&parts.v[r.clone()]).zip(&parts.mass[r.clone()]).zip(&parts.density[r]);
@@ -487,9 +471,7 @@ pub fn map_to_grid<const D: usize>(
                 let loc = locate(mesh, x);
                 let vol = m / rho;
                 // SAFETY: a location's nodes and element are ids of `mesh`, which the buffers cover.
-                unsafe {
-                    scatter_point(node, esum, mm, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, &mut elements)
-                };
+                unsafe { scatter_point(node, esum, &loc.nodes, &loc.weights, loc.elem, m, vol, v * m, &mut elements) };
                 *le = loc.elem as u32;
                 *lw = loc.weights;
             }
@@ -512,7 +494,6 @@ pub fn map_new_points<const D: usize>(
     locs.check(first, mesh);
     covers(&a.node, mesh.node_count(), "node buffer");
     covers(&a.elem, mesh.element_slots(), "element buffer");
-    covers(&a.edge_mass, mesh.element_slots() * edges(D), "edge mass buffer");
     let mut elements = Span::EMPTY;
     for p in first..parts.len() {
         let loc = locate(mesh, &parts.x[p]);
@@ -523,7 +504,6 @@ pub fn map_new_points<const D: usize>(
             scatter_point(
                 &mut a.node,
                 &mut a.elem,
-                &mut a.edge_mass,
                 &loc.nodes,
                 &loc.weights,
                 loc.elem,
@@ -541,57 +521,63 @@ pub fn map_new_points<const D: usize>(
 }
 
 /// Step 1, the sums: adds the scatter buffers into the nodal mass, momentum
-/// and volume and the element sums, and records the active spans.
-pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elems: &mut Elements) {
+/// and volume and the element sums, records the active spans, and sets each
+/// active node's velocity to `velocity(node, mass, momentum)` (the nodal
+/// solve with its conditions, done in the same pass over the nodes).
+/// Outside the active nodes every nodal field is zero: no point reads there.
+pub fn reduce_mapping<const D: usize>(
+    acc: &[Accum<D>],
+    grid: &mut Grid<D>,
+    elems: &mut Elements,
+    velocity: impl Fn(usize, f64, &Vector<D>) -> Vector<D> + Sync,
+) {
     let nodes = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.nodes));
     let elements = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.elems));
     let zero = Vector::<D>::zeros();
     zero_outside(&mut grid.mass, grid.active, nodes, 0.0);
     zero_outside(&mut grid.momentum, grid.active, nodes, zero);
     zero_outside(&mut grid.volume, grid.active, nodes, 0.0);
+    zero_outside(&mut grid.velocity, grid.active, nodes, zero);
+    zero_outside(&mut grid.accel, grid.active, nodes, zero);
     let r = nodes.range();
     let lo = r.start;
     let out = grid.mass[r.clone()]
         .par_iter_mut()
         .zip(grid.momentum[r.clone()].par_iter_mut())
-        .zip(grid.volume[r].par_iter_mut());
-    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, ((m, p), v))| {
-        let mut s = acc[0].node[lo + i];
+        .zip(grid.volume[r.clone()].par_iter_mut())
+        .zip(grid.velocity[r].par_iter_mut());
+    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, (((m, p), v), u))| {
+        let n = lo + i;
+        let mut s = acc[0].node[n];
         for a in &acc[1..] {
-            let t = &a.node[lo + i];
+            let t = &a.node[n];
             s.mass += t.mass;
             s.momentum += t.momentum;
             s.volume += t.volume;
         }
         (*m, *p, *v) = (s.mass, s.momentum, s.volume);
+        *u = velocity(n, s.mass, &s.momentum);
     });
     zero_outside(&mut elems.volume, elems.active, elements, 0.0);
     zero_outside(&mut elems.mass, elems.active, elements, 0.0);
+    zero_outside(&mut elems.edge_mass, elems.active, elements, [0.0; MAX_EDGES]);
     let r = elements.range();
     let lo = r.start;
-    let out = elems.volume[r.clone()].par_iter_mut().zip(elems.mass[r].par_iter_mut());
-    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, (v, m))| {
+    let out = elems.volume[r.clone()]
+        .par_iter_mut()
+        .zip(elems.mass[r.clone()].par_iter_mut())
+        .zip(elems.edge_mass[r].par_iter_mut());
+    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, ((v, m), em))| {
         let mut s = acc[0].elem[lo + i];
         for a in &acc[1..] {
             let t = &a.elem[lo + i];
             s.volume += t.volume;
             s.mass += t.mass;
-        }
-        (*v, *m) = (s.volume, s.mass);
-    });
-    let n = edges(D);
-    zero_outside(&mut elems.edge_mass, elems.active.scaled(n), elements.scaled(n), 0.0);
-    let r = elements.scaled(n).range();
-    let lo = r.start;
-    elems.edge_mass[r].par_chunks_mut(n).enumerate().with_min_len(PAR_MIN).for_each(|(i, out)| {
-        let first = lo + i * n;
-        for (k, o) in out.iter_mut().enumerate() {
-            let mut s = acc[0].edge_mass[first + k];
-            for a in &acc[1..] {
-                s += a.edge_mass[first + k];
+            for q in 0..edges(D) {
+                s.edge[q] += t.edge[q];
             }
-            *o = s;
         }
+        (*v, *m, *em) = (s.volume, s.mass, s.edge);
     });
     grid.active = nodes;
     elems.active = elements;
@@ -607,8 +593,10 @@ pub fn reduce_mapping<const D: usize>(acc: &[Accum<D>], grid: &mut Grid<D>, elem
 /// `Σ_j M_ij a_j = m_i a_i + Σ_{j≠i} M_ij (a_j − a_i)`: the lumped update plus
 /// a correction along each element edge, from the off-diagonal entries the
 /// mapping summed ([`Elements::edge_mass`]). This adds both to
-/// `grid.momentum` (the mapped momentum); the points' own velocities are
-/// updated in [`move_points`], from the same accelerations. The element
+/// `grid.momentum` (the mapped momentum) and sets each active node's
+/// velocity from it, `velocity(node, mass, momentum)`, in the same pass over
+/// the nodes; the points' own velocities are updated in [`move_points`],
+/// from the same accelerations. The element
 /// blocks and buffers are those of [`crate::integration::internal_force`].
 pub fn remap_momentum<const D: usize>(
     mesh: &GridMesh<D>,
@@ -616,16 +604,17 @@ pub fn remap_momentum<const D: usize>(
     dt: f64,
     acc: &mut [Accum<D>],
     grid: &mut Grid<D>,
+    velocity: impl Fn(usize, f64, &Vector<D>) -> Vector<D> + Sync,
 ) {
     let active = elems.active.range();
     let (lo, n) = (active.start, active.len());
     let k = acc.len();
     let size = n.div_ceil(k.max(1));
-    let (nn, ne, s) = (mesh.node_count(), mesh.element_slots(), edges(D));
+    let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     let accel = &grid.accel[..];
     covers(accel, nn, "accelerations");
     covers(&elems.mass, ne, "element masses");
-    covers(&elems.edge_mass, ne * s, "element edge masses");
+    covers(&elems.edge_mass, ne, "element edge masses");
     let zero = Vector::<D>::zeros();
     acc.par_iter_mut().enumerate().for_each(|(t, a)| {
         a.force[a.force_nodes.range()].fill(zero);
@@ -641,7 +630,7 @@ pub fn remap_momentum<const D: usize>(
                     continue;
                 }
                 let (nodes, _) = mesh.element_unchecked(e);
-                let em = elems.edge_mass.get_unchecked(e * s..(e + 1) * s);
+                let em = at(&elems.edge_mass, e);
                 let mut an = [zero; MAX_NODES];
                 for j in 0..=D {
                     an[j] = *at(accel, nodes[j]) * dt;
@@ -669,13 +658,15 @@ pub fn remap_momentum<const D: usize>(
     let r = grid.active.range();
     let first = r.start;
     let (mass, acc) = (&grid.mass[r.clone()], &*acc);
-    grid.momentum[r].par_iter_mut().zip(mass).enumerate().with_min_len(PAR_MIN).for_each(|(i, (p, &m))| {
+    let out = grid.momentum[r.clone()].par_iter_mut().zip(grid.velocity[r].par_iter_mut());
+    out.zip(mass).enumerate().with_min_len(PAR_MIN).for_each(|(i, ((p, v), &m))| {
         let i = first + i;
         let mut s = *p + accel[i] * (m * dt);
         for a in acc {
             s += a.force[i];
         }
         *p = s;
+        *v = velocity(i, m, &s);
     });
 }
 
@@ -811,7 +802,6 @@ pub fn move_points<const D: usize>(
         a.clear_mapping();
         covers(&a.node, nn, "node buffer");
         covers(&a.elem, ne, "element buffer");
-        covers(&a.edge_mass, ne * edges(D), "edge mass buffer");
     }
     let mass = &parts.mass;
     parts
@@ -827,7 +817,7 @@ pub fn move_points<const D: usize>(
         .map(|(t, ((((((x, v), density), elem), weights), flags), a))| {
             let mut st = PassStats::empty();
             let mut elements = Span::EMPTY;
-            let (node, esum, mm) = (&mut a.node[..], &mut a.elem[..], &mut a.edge_mass[..]);
+            let (node, esum) = (&mut a.node[..], &mut a.elem[..]);
             let mass = &mass[t * size..t * size + x.len()];
             // Moving and mapping are separate loops over blocks small enough
             // to stay in the first-level cache: each loop keeps its values in
@@ -858,7 +848,6 @@ pub fn move_points<const D: usize>(
                         mesh,
                         node,
                         esum,
-                        mm,
                         &mut elements,
                     )
                 };
@@ -892,6 +881,7 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: 
     let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
     let (velocity, accel, filled, compression, smoothed) =
         (inp.velocity, inp.accel, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
+    let mut finite = 0.0;
     let moving = b.x.iter_mut().zip(b.density.iter_mut()).zip(b.elem.iter_mut().zip(b.weights.iter_mut()));
     for (((x, rho), (le, lw)), (flag, v)) in moving.zip(b.flags.iter_mut().zip(b.v.iter_mut())) {
         let e = *le as usize;
@@ -932,12 +922,8 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: 
         }
         *rho = r;
         let s2 = v.norm_squared();
-        // A NaN or infinity anywhere makes the sum non-finite.
-        if !(s2 + r + x.sum()).is_finite() {
-            st.non_finite += 1;
-            *flag = FLAG_NON_FINITE;
-            continue;
-        }
+        // A NaN or infinity anywhere makes the block's sum non-finite.
+        finite += s2 + r + x.sum();
         st.max_speed2 = if s2 > st.max_speed2 { s2 } else { st.max_speed2 };
         st.min_density = if r < st.min_density { r } else { st.min_density };
         st.max_density = if r > st.max_density { r } else { st.max_density };
@@ -965,7 +951,36 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: 
             },
         };
         *le = loc.elem as u32;
-        *lw = loc.weights;
+        lw[..=D].copy_from_slice(&loc.weights[..=D]);
+    }
+    if !finite.is_finite() {
+        flag_non_finite(b.x, b.v, b.density, b.flags, st);
+    }
+}
+
+/// Flags the points of a block with a non-finite position, velocity or
+/// density ([`FLAG_NON_FINITE`]), so that they are not mapped, and counts
+/// them instead of what [`move_block`] counted them as.
+#[cold]
+fn flag_non_finite<const D: usize>(
+    x: &[Vector<D>],
+    v: &[Vector<D>],
+    density: &[f64],
+    flags: &mut [u8],
+    st: &mut PassStats,
+) {
+    for (((x, v), &r), flag) in x.iter().zip(v).zip(density).zip(flags) {
+        if (v.norm_squared() + r + x.sum()).is_finite() {
+            continue;
+        }
+        if *flag != 0 {
+            st.flagged -= 1;
+        }
+        if *flag == FLAG_ESCAPED {
+            st.escaped -= 1;
+        }
+        *flag = FLAG_NON_FINITE;
+        st.non_finite += 1;
     }
 }
 
@@ -974,8 +989,7 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: 
 ///
 /// # Safety
 /// Every element in `elem` of an unflagged point is an element of `mesh`,
-/// and `node`, `esum` and `edge_mass` cover the mesh's nodes and element
-/// slots.
+/// and `node` and `esum` cover the mesh's nodes and element slots.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn map_block<const D: usize>(
@@ -988,7 +1002,6 @@ unsafe fn map_block<const D: usize>(
     mesh: &GridMesh<D>,
     node: &mut [NodeSum<D>],
     esum: &mut [ElemSum],
-    edge_mass: &mut [f64],
     elements: &mut Span,
 ) {
     let points = v.iter().zip(mass).zip(density);
@@ -1001,7 +1014,7 @@ unsafe fn map_block<const D: usize>(
         // SAFETY: the caller's contract.
         unsafe {
             let (nd, _) = mesh.element_unchecked(e);
-            scatter_point(node, esum, edge_mass, &nd, w, e, m, vol, v * m, elements);
+            scatter_point(node, esum, &nd, w, e, m, vol, v * m, elements);
         }
     }
 }
@@ -1094,9 +1107,9 @@ mod tests {
         for threads in [1, 3] {
             let mut acc: Vec<Accum<D>> = (0..threads).map(|_| Accum::new(nn, ne)).collect();
             let mut locs = Locations::default();
-            let (mut grid, mut elems) = (Grid::<D>::new(nn), Elements::new::<D>(ne));
+            let (mut grid, mut elems) = (Grid::<D>::new(nn), Elements::new(ne));
             map_to_grid(&mesh, &parts, &mut locs, &mut acc);
-            reduce_mapping(&acc, &mut grid, &mut elems);
+            reduce_mapping(&acc, &mut grid, &mut elems, |_, _, _| Vector::<D>::zeros());
             for (i, a) in grid.accel.iter_mut().enumerate() {
                 *a = Vector::<D>::from_fn(|d, _| ((i * 7 + d * 3) % 11) as f64 - 5.0);
             }
@@ -1113,7 +1126,7 @@ mod tests {
                 }
             }
             let mapped = grid.momentum.clone();
-            remap_momentum(&mesh, &elems, dt, &mut acc, &mut grid);
+            remap_momentum(&mesh, &elems, dt, &mut acc, &mut grid, |_, _, _| Vector::<D>::zeros());
             let scale = expected.iter().fold(0.0f64, |m, p| m.max(p.amax()));
             let err = expected.iter().zip(&grid.momentum).fold(0.0f64, |m, (a, b)| m.max((a - b).amax()));
             assert!(err < 1e-12 * scale, "{D}D, {threads} buffers: remap differs by {err:e} of {scale:e}");
