@@ -10,20 +10,22 @@ use std::time::Instant;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
     /// Step 1: the sums of the per-thread mapping buffers (the points were
-    /// mapped by the previous step's position pass) and the element
-    /// classification.
+    /// mapped by the previous step's position pass) with the nodal
+    /// velocities, and the element classification.
     Mapping,
-    /// Nodal velocities and accelerations with wall and inflow conditions,
-    /// outflow tractions (steps 2–3 and 5 on the nodes).
+    /// Nodal accelerations with wall and inflow conditions, outflow
+    /// tractions (steps 2–3 on the nodes).
     Boundaries,
     /// Step 2: internal force with mixed integration.
     InternalForce,
-    /// Step 4: point velocities and the remapped momentum.
+    /// Steps 4–5 on the nodes: the remapped momentum and the nodal velocities
+    /// from it (the point velocities are updated in the position pass).
     VelocityUpdate,
     /// Step 6: volumetric strain increments and their smoothing.
     Smoothing,
-    /// Step 7: positions, density, free-surface and cavitation rules, and
-    /// the mapping of the moved points for the next step.
+    /// Steps 4 and 7 on the points: velocities, positions, density,
+    /// free-surface and cavitation rules, and the mapping of the moved points
+    /// for the next step.
     PositionUpdate,
     /// Step 8 and the rest: monitor, point removal and creation, sorting.
     Other,

@@ -1,27 +1,29 @@
-//! Point ↔ grid transfers: the passes over the points of one step.
+//! Point ↔ grid transfers: the one pass over the points of a step, and
+//! the sums around it.
 //!
-//! * [`move_points`] (steps 5–8, then step 1 of the next step):
-//!   `x += Δt Σ N v`, density from the (smoothed) volumetric strain increment
-//!   of the element, free-surface and cavitation rules, where each point ends
-//!   up; then, at the new position, point mass, momentum and volume to the
-//!   nodes with the linear shape functions, and point volume and mass
-//!   summed per element for the next step's integration and smoothing.
-//!   Fusing the two saves a pass over the points and a location.
+//! * [`move_points`] (steps 4–8, then step 1 of the next step):
+//!   `v += Δt Σ N a`, `x += Δt Σ N v`, density from the (smoothed)
+//!   volumetric strain increment of the element, free-surface and cavitation
+//!   rules, where each point ends up; then, at the new position, point mass,
+//!   momentum and volume to the nodes with the linear shape functions, and
+//!   point volume, mass and consistent mass summed per element for the next
+//!   step. Fusing the two saves a pass over the points and a location.
 //! * [`map_to_grid`] (step 1 from scratch): the same mapping, for the first
 //!   step and after points were added or reordered.
-//! * [`update_velocities`] (steps 4–5): `v += Δt Σ N a`, then the updated
-//!   momentum is mapped again so the nodal velocities that move the points
-//!   come from it (modified update-stress-last).
+//! * [`remap_momentum`] (steps 4–5 on the nodes): the momentum the points
+//!   map back after their velocity update, from their consistent mass
+//!   matrix, so that the nodal velocities that move the points come from it
+//!   (modified update-stress-last) without a second pass over the points.
 //!
-//! Each pass splits the points into as many contiguous chunks as there are
-//! accumulation buffers (one per thread) and scatters into its own buffer;
-//! [`reduce_mapping`] and the velocity pass then sum the buffers. Points are
-//! kept sorted by cell ([`crate::particles::Particles::sort_by_cell`]), so a
-//! chunk touches a compact band of nodes; each buffer records that band
+//! The point pass splits the points into as many contiguous chunks as there
+//! are accumulation buffers (one per thread) and scatters into its own
+//! buffer; [`reduce_mapping`] then sums the buffers. Points are kept sorted
+//! by cell ([`crate::particles::Particles::sort_by_cell`]), so a chunk
+//! touches a compact band of nodes; each buffer records that band
 //! ([`Span`]), and clearing and summing cost the band, not the whole grid.
 //! A point is located once per step, where the position pass leaves it, and
-//! the location is kept ([`Locations`]) for the mapping, velocity and
-//! position passes that follow. Nothing here allocates once the buffers exist.
+//! the location is kept ([`Locations`]) for the next position pass.
+//! Nothing here allocates once the buffers exist.
 
 use rayon::prelude::*;
 
@@ -93,7 +95,7 @@ impl Span {
 pub(crate) struct NodeSum<const D: usize> {
     mass: f64,
     volume: f64,
-    /// The mapped momentum, and in the velocity pass the remapped one.
+    /// The mapped momentum.
     momentum: Vector<D>,
 }
 
