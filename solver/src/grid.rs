@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use crate::boundary::{NodeConditions, NO_INFLOW};
 use crate::mesh::Vector;
-use crate::transfer::{Grid, PAR_MIN};
+use crate::transfer::{Accum, Grid, PAR_MIN};
 
 /// The velocity of node `n` with mass `m` and momentum `p`: `p / m` (zero
 /// without mass), walls applied, an inflow node given its inflow's velocity
@@ -33,18 +33,34 @@ pub fn node_velocity<const D: usize>(
     v
 }
 
-/// `a = F / m + g` at every node (zero where there is no mass), walls
-/// applied, inflow nodes given their inflow's acceleration `inflow_a(i)`.
+/// `a = F / m + g` at every active node (zero where there is no mass), with
+/// `F` the sum of the force buffers of `acc` (internal force and
+/// tractions), walls applied, inflow nodes given their inflow's acceleration
+/// `inflow_a(i)`. Every node a buffer wrote holds mass, so it is active.
 pub fn nodal_accelerations<const D: usize>(
     grid: &mut Grid<D>,
+    acc: &[Accum<D>],
     nodes: &NodeConditions,
     gravity: &Vector<D>,
     inflow_a: impl Fn(usize) -> Vector<D> + Sync,
 ) {
-    let (mass, force) = (&grid.mass, &grid.force);
-    grid.accel.par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(n, out)| {
-        let m = mass[n];
-        let mut a = if m > 0.0 { force[n] / m + gravity } else { Vector::<D>::zeros() };
+    let r = grid.active.range();
+    let lo = r.start;
+    for a in acc {
+        assert!(a.force.len() >= r.end, "force buffer shorter than the grid");
+    }
+    let mass = &grid.mass[r.clone()];
+    grid.accel[r].par_iter_mut().zip(mass).enumerate().with_min_len(PAR_MIN).for_each(|(i, (out, &m))| {
+        let n = lo + i;
+        let mut a = if m > 0.0 {
+            let mut f = Vector::<D>::zeros();
+            for b in acc {
+                f += b.force[n];
+            }
+            f / m + gravity
+        } else {
+            Vector::<D>::zeros()
+        };
         nodes.apply_walls(n, &mut a);
         if nodes.inflow[n] != NO_INFLOW {
             a = inflow_a(nodes.inflow[n] as usize);

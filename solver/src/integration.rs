@@ -23,7 +23,7 @@ use rayon::prelude::*;
 
 use crate::constitutive::Water;
 use crate::mesh::{GridMesh, Vector, MAX_NODES};
-use crate::transfer::{reduce_add, Accum, Elements, Span, PAR_MIN};
+use crate::transfer::{Accum, Elements, Span, PAR_MIN};
 
 /// How each element is integrated this step.
 #[derive(Debug, Clone, Copy)]
@@ -88,12 +88,13 @@ pub fn classify<const D: usize>(
     });
 }
 
-/// Adds `−Σ_e Bᵀ σ_e w_e` to `force` for every element holding points.
+/// Scatters `−Σ_e Bᵀ σ_e w_e` of every element holding points into the
+/// force buffers of `acc`.
 ///
 /// The active element slots ([`Elements::active`]) are split into one
-/// contiguous block per buffer of `acc`; each block scatters into its own
-/// buffer, and the buffers are then added to `force` over the nodes they
-/// touched.
+/// contiguous block per buffer; each block scatters into its own buffer,
+/// which records the nodes it touched. The nodal acceleration pass sums the
+/// buffers ([`crate::grid::nodal_accelerations`]).
 pub fn internal_force<const D: usize>(
     mesh: &GridMesh<D>,
     water: &Water,
@@ -101,7 +102,6 @@ pub fn internal_force<const D: usize>(
     elems: &Elements,
     velocity: &[Vector<D>],
     acc: &mut [Accum<D>],
-    force: &mut [Vector<D>],
 ) {
     let active = elems.active.range();
     let (lo, n) = (active.start, active.len());
@@ -144,8 +144,6 @@ pub fn internal_force<const D: usize>(
         }
         a.force_nodes = Span::nodes_of(touched, mesh);
     });
-    let span = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.force_nodes));
-    reduce_add(force, span, acc, |a, i| a.force[i]);
 }
 
 /// Nodal forces `−Bᵀ σ w` of an element (first `D+1` used) with integration
@@ -203,9 +201,9 @@ mod tests {
         }
         let rule = IntegrationRule { mixed: true, filled_volume: 0.9 * ve, element_volume: ve };
         let vel = vec![Vector::<2>::zeros(); mesh.node_count()];
-        let mut f = vec![Vector::<2>::zeros(); mesh.node_count()];
         let mut acc = [Accum::new(mesh.node_count(), n)];
-        internal_force(&mesh, &water, &rule, &elems, &vel, &mut acc, &mut f);
+        internal_force(&mesh, &water, &rule, &elems, &vel, &mut acc);
+        let f = &acc[0].force;
         let interior = mesh.node_index([1, 1]);
         assert!(f[interior].norm() < 1e-9);
         // A boundary node is pushed outward by p × its share of the face (0.1 m).

@@ -371,16 +371,7 @@ impl<const D: usize> Simulation<D> {
         clock.lap(&mut self.stage_times, Stage::Mapping);
 
         // 2. Internal force (mixed integration) and boundary tractions.
-        self.grid.force.fill(Vector::<D>::zeros());
-        internal_force(
-            mesh,
-            &self.water,
-            &self.rule,
-            &self.elems,
-            &self.grid.velocity,
-            &mut self.acc,
-            &mut self.grid.force,
-        );
+        internal_force(mesh, &self.water, &self.rule, &self.elems, &self.grid.velocity, &mut self.acc);
         clock.lap(&mut self.stage_times, Stage::InternalForce);
         let ns = simplices_per_cell(D);
         for out in &mut self.bounds.outflows {
@@ -391,14 +382,17 @@ impl<const D: usize> Simulation<D> {
                 self.g,
                 dt,
                 |c| ev[c * ns..(c + 1) * ns].iter().sum(),
-                &mut self.grid.force,
+                &mut self.acc[0].force,
             );
+            // The traction acts on nodes of cells holding water: active nodes.
+            let a = &mut self.acc[0];
+            a.force_nodes = a.force_nodes.union(self.grid.active);
         }
 
         // 3. Nodal acceleration a = F/M + g; walls; inflow nodes follow the inflow history.
         let inflows = &self.bounds.inflows;
         let inflow_a = |i: usize| (inflows[i].velocity(t1) - inflows[i].velocity(t0)) / dt;
-        grid::nodal_accelerations(&mut self.grid, nodes, &self.gravity, inflow_a);
+        grid::nodal_accelerations(&mut self.grid, &self.acc, nodes, &self.gravity, inflow_a);
         clock.lap(&mut self.stage_times, Stage::Boundaries);
 
         // 4–5. The momentum the points map back once their velocities are

@@ -176,29 +176,6 @@ pub(crate) fn zero_outside<T: Copy>(v: &mut [T], before: Span, now: Span, zero: 
     }
 }
 
-/// Adds `Σ_t get(acc[t], i)` to `out[i]` for `i` in `span`, which covers
-/// every buffer's written span (each buffer is zero outside its own), in
-/// buffer order.
-pub(crate) fn reduce_add<T, const D: usize>(
-    out: &mut [T],
-    span: Span,
-    acc: &[Accum<D>],
-    get: impl Fn(&Accum<D>, usize) -> T + Sync,
-) where
-    T: Copy + Send + Sync + std::ops::Add<Output = T>,
-{
-    let r = span.range();
-    let lo = r.start;
-    out[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, o)| {
-        let i = lo + i;
-        let mut s = *o;
-        for a in acc {
-            s = s + get(a, i);
-        }
-        *o = s;
-    });
-}
-
 /// Nodal fields of one step.
 #[derive(Debug, Clone)]
 pub struct Grid<const D: usize> {
@@ -208,8 +185,6 @@ pub struct Grid<const D: usize> {
     pub momentum: Vec<Vector<D>>,
     /// Mapped point volume Σ N V.
     pub volume: Vec<f64>,
-    /// Internal plus boundary traction forces.
-    pub force: Vec<Vector<D>>,
     /// Velocity with the kinematic conditions applied.
     pub velocity: Vec<Vector<D>>,
     /// Acceleration with the kinematic conditions applied.
@@ -227,7 +202,6 @@ impl<const D: usize> Grid<D> {
             mass: vec![0.0; nodes],
             momentum: z.clone(),
             volume: vec![0.0; nodes],
-            force: z.clone(),
             velocity: z.clone(),
             accel: z,
             active: Span::full(nodes),
