@@ -22,7 +22,7 @@ use nalgebra::SMatrix;
 use rayon::prelude::*;
 
 use crate::constitutive::Water;
-use crate::mesh::{GridMesh, Vector, MAX_NODES};
+use crate::mesh::{simplices_per_cell, GridMesh, Vector, MAX_NODES};
 use crate::transfer::{reduce_add, Accum, Elements, Span, PAR_MIN};
 
 /// How each element is integrated this step.
@@ -109,74 +109,159 @@ pub fn internal_force<const D: usize>(
     let size = n.div_ceil(k.max(1));
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.mass.len() >= ne && elems.filled.len() >= ne);
+    assert!(active.end <= ne);
+    let c = ForceConstants::new(mesh, water, rule);
     acc.par_iter_mut().enumerate().for_each(|(t, a)| {
         a.force[a.force_nodes.range()].fill(Vector::<D>::zeros());
         assert!(a.force.len() >= nn);
-        let mut touched = Span::EMPTY;
-        for e in (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n) {
-            let vol = elems.volume[e];
-            if vol <= 0.0 {
-                continue;
-            }
-            // SAFETY: `e` is an element slot of `mesh`; `velocity` and the
-            // force buffer cover its nodes (asserted above).
-            let (nodes, _) = unsafe { mesh.element_unchecked(e) };
-            let grads = mesh.element_grads(e);
-            let l = if water.mu > 0.0 {
-                let mut l = SMatrix::<f64, D, D>::zeros();
-                for j in 0..=D {
-                    // SAFETY: as above.
-                    l += unsafe { velocity.get_unchecked(nodes[j]) } * grads[j].transpose();
-                }
-                Some(l)
-            } else {
-                None
-            };
-            // The volume-averaged point pressure Σ V p / Σ V: with a linear equation
-            // of state, the pressure of the mean density Σ m / Σ V.
-            let p = water.pressure(elems.mass[e] / vol);
-            let f = element_force(water, rule.weight(elems, e), p, l.as_ref(), grads);
-            for j in 0..=D {
-                // SAFETY: as above.
-                *unsafe { a.force.get_unchecked_mut(nodes[j]) } += f[j];
-            }
-            touched.cover(e, e);
+        let block = (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n);
+        // The inviscid loop computes no velocity gradient; the branch is taken once here.
+        if water.mu > 0.0 {
+            force_block::<D, true>(mesh, water, &c, elems, block.clone(), velocity, &mut a.force);
+        } else {
+            force_block::<D, false>(mesh, water, &c, elems, block.clone(), velocity, &mut a.force);
         }
-        a.force_nodes = Span::nodes_of(touched, mesh);
+        a.force_nodes = Span::nodes_of(occupied(&elems.volume, block), mesh);
     });
     let span = acc.iter().fold(Span::EMPTY, |s, a| s.union(a.force_nodes));
     reduce_add(force, span, acc, |a, i| a.force[i]);
 }
 
-/// Nodal forces `−Bᵀ σ w` of an element (first `D+1` used) with integration
-/// weight `w`, mean point pressure `p` and velocity gradient `l` (none when
-/// the fluid is inviscid: no viscous stress to compute).
+/// The elements of `block` that hold points lie in the returned span: it is
+/// `block` without the empty slots at its ends.
+fn occupied(volume: &[f64], block: std::ops::Range<usize>) -> Span {
+    let v = &volume[block.clone()];
+    match (v.iter().position(|&x| x > 0.0), v.iter().rposition(|&x| x > 0.0)) {
+        (Some(first), Some(last)) => {
+            let mut s = Span::EMPTY;
+            s.cover(block.start + first, block.start + last);
+            s
+        }
+        _ => Span::EMPTY,
+    }
+}
+
+/// What the element force needs of the mesh, the water and the rule, taken
+/// once per step.
+#[derive(Debug, Clone, Copy)]
+struct ForceConstants {
+    /// `K / ρ0` and `K`: the pressure of density `ρ` is `K ρ/ρ0 − K`.
+    bulk_per_rho0: f64,
+    bulk: f64,
+    /// `1 / h`.
+    inv_h: f64,
+    mixed: bool,
+    element_volume: f64,
+}
+
+impl ForceConstants {
+    fn new<const D: usize>(mesh: &GridMesh<D>, water: &Water, rule: &IntegrationRule) -> Self {
+        ForceConstants {
+            bulk_per_rho0: water.bulk / water.rho0,
+            bulk: water.bulk,
+            inv_h: 1.0 / mesh.h,
+            mixed: rule.mixed,
+            element_volume: rule.element_volume,
+        }
+    }
+}
+
+/// Scatters the nodal forces of the elements of `block` into `force`, with
+/// (`VISCOUS`) or without the viscous stress.
+#[inline(always)]
+fn force_block<const D: usize, const VISCOUS: bool>(
+    mesh: &GridMesh<D>,
+    water: &Water,
+    c: &ForceConstants,
+    elems: &Elements,
+    block: std::ops::Range<usize>,
+    velocity: &[Vector<D>],
+    force: &mut [Vector<D>],
+) {
+    let ns = simplices_per_cell(D);
+    let b = block.clone();
+    let sums = elems.volume[b.clone()].iter().zip(&elems.mass[b.clone()]).zip(&elems.filled[b]);
+    for (e, ((&vol, &mass), &filled)) in block.zip(sums) {
+        if vol <= 0.0 {
+            continue;
+        }
+        // SAFETY: `e` is an element slot of `mesh` (the active slots are, asserted
+        // by the caller); `velocity` and `force` cover its nodes (asserted there too).
+        let (nodes, _) = unsafe { mesh.element_unchecked(e) };
+        let w = if c.mixed && filled { c.element_volume } else { vol };
+        // The volume-averaged point pressure Σ V p / Σ V: with a linear equation
+        // of state, the pressure of the mean density Σ m / Σ V.
+        let p = c.bulk_per_rho0 * (mass / vol) - c.bulk;
+        // Inlined: one copy of the element's force per simplex type.
+        let f = mesh.with_simplex_perm(
+            e % ns,
+            #[inline(always)]
+            |perm| {
+                if VISCOUS {
+                    let mut v = [Vector::<D>::zeros(); MAX_NODES];
+                    for j in 0..=D {
+                        // SAFETY: as above.
+                        v[j] = unsafe { *velocity.get_unchecked(nodes[j]) };
+                    }
+                    element_force(water, perm, c.inv_h, w * c.inv_h, p, Some(&v))
+                } else {
+                    element_force(water, perm, c.inv_h, w * c.inv_h, p, None)
+                }
+            },
+        );
+        for j in 0..=D {
+            // SAFETY: as above.
+            *unsafe { force.get_unchecked_mut(nodes[j]) } += f[j];
+        }
+    }
+}
+
+/// Nodal forces `−Bᵀ σ w` (first `D+1` used) of a simplex with axis order
+/// `perm` (see [`GridMesh::with_simplex_perm`]) and edge `h`, with
+/// `a = w/h` for the integration weight `w`, mean point pressure `p` and
+/// the nodal velocities `v` (none when the fluid is inviscid: no viscous
+/// stress to compute).
+///
+/// With these gradients `−σ ∇N_j w` needs no product: writing
+/// `c_k = (w/h) σ e[πk]` (column `πk` of the stress), the forces are
+/// `c_0`, `c_k − c_(k−1)` and `−c_(D−1)`. Likewise column `πk` of `h L`,
+/// the velocity gradient times `h`, is `v_(k+1) − v_k`; the viscous stress is
+/// linear in `L`, so that of `h L` is `h` times the element's.
 #[inline(always)]
 fn element_force<const D: usize>(
     water: &Water,
-    w: f64,
+    perm: [usize; D],
+    inv_h: f64,
+    a: f64,
     p: f64,
-    l: Option<&SMatrix<f64, D, D>>,
-    grads: &[Vector<D>; MAX_NODES],
+    v: Option<&[Vector<D>; MAX_NODES]>,
 ) -> [Vector<D>; MAX_NODES] {
-    let mut f = [Vector::<D>::zeros(); MAX_NODES];
-    match l {
-        Some(l) => {
-            let mut sigma = water.viscous_stress(l);
-            for d in 0..D {
-                sigma[(d, d)] -= p;
+    let mut c = [Vector::<D>::zeros(); D];
+    match v {
+        Some(v) => {
+            let mut hl = SMatrix::<f64, D, D>::zeros();
+            for k in 0..D {
+                hl.set_column(perm[k], &(v[k + 1] - v[k]));
             }
-            for j in 0..=D {
-                f[j] = -(sigma * grads[j] * w);
+            let sigma = water.viscous_stress(&hl) * (a * inv_h);
+            for k in 0..D {
+                c[k] = sigma.column(perm[k]).into_owned();
+                c[k][perm[k]] -= a * p;
             }
         }
-        // σ = −p I: the force is p w ∇N.
+        // σ = −p I.
         None => {
-            for j in 0..=D {
-                f[j] = grads[j] * (p * w);
+            for k in 0..D {
+                c[k][perm[k]] = -(a * p);
             }
         }
     }
+    let mut f = [Vector::<D>::zeros(); MAX_NODES];
+    f[0] = c[0];
+    for k in 1..D {
+        f[k] = c[k] - c[k - 1];
+    }
+    f[D] = -c[D - 1];
     f
 }
 
@@ -185,6 +270,68 @@ mod tests {
     use super::*;
     use crate::mesh::CellKind;
     use crate::scene::MaterialSpec;
+
+    /// Uniform pseudo-random numbers in `[-1, 1)`.
+    fn noise(seed: &mut u64) -> f64 {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (*seed >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
+    /// The structured force (columns of σ) equals `−Σ Bᵀ σ w` from the
+    /// gradient vectors, for every simplex type, with and without viscosity.
+    fn check_structured_force<const D: usize>(mu: f64) {
+        let mut mesh = GridMesh::<D>::new(0.1, [0; D], [3; D]);
+        for c in 0..mesh.cell_count() {
+            mesh.set_kind(c, CellKind::Domain);
+        }
+        let (n, nn, ve) = (mesh.element_slots(), mesh.node_count(), mesh.element_volume());
+        // A soft water, so that the pressure's round-off (relative to K) does not
+        // hide the viscous part's.
+        let water = Water { mu, bulk: 100.0, ..Water::new(&MaterialSpec::default()) };
+        let mut seed = 7u64;
+        let mut elems = Elements::new::<D>(n);
+        for e in 0..n {
+            let r = noise(&mut seed);
+            // Some empty elements, some partly filled, some filled.
+            elems.volume[e] = if r < -0.6 { 0.0 } else { ve * (0.5 + 0.5 * r.abs()) };
+            elems.mass[e] = water.rho0 * elems.volume[e] * (1.0 + 1e-2 * noise(&mut seed));
+            elems.filled[e] = elems.volume[e] > 0.0 && r > 0.2;
+        }
+        let rule = IntegrationRule { mixed: true, filled_volume: 0.9 * ve, element_volume: ve };
+        let vel: Vec<Vector<D>> = (0..nn).map(|_| Vector::<D>::from_fn(|_, _| noise(&mut seed))).collect();
+        let mut f = vec![Vector::<D>::zeros(); nn];
+        let mut acc = [Accum::new(nn, n), Accum::new(nn, n)];
+        internal_force(&mesh, &water, &rule, &elems, &vel, &mut acc, &mut f);
+        let mut want = vec![Vector::<D>::zeros(); nn];
+        for e in (0..n).filter(|&e| elems.volume[e] > 0.0) {
+            let (nodes, grads) = (mesh.element_nodes(e), mesh.element_grads(e));
+            let mut l = SMatrix::<f64, D, D>::zeros();
+            for j in 0..=D {
+                l += vel[nodes[j]] * grads[j].transpose();
+            }
+            let mut sigma = water.viscous_stress(&l);
+            let p = water.pressure(elems.mass[e] / elems.volume[e]);
+            for d in 0..D {
+                sigma[(d, d)] -= p;
+            }
+            for j in 0..=D {
+                want[nodes[j]] -= sigma * grads[j] * rule.weight(&elems, e);
+            }
+        }
+        let scale = want.iter().fold(0.0f64, |m, w| m.max(w.amax()));
+        assert!(scale > 0.0);
+        for (i, (a, b)) in f.iter().zip(&want).enumerate() {
+            assert!((a - b).amax() <= 1e-12 * scale, "node {i}: {a:?} vs {b:?}");
+        }
+    }
+
+    #[test]
+    fn structured_force_matches_the_gradient_vectors() {
+        for mu in [0.0, 1e-3, 1.0] {
+            check_structured_force::<2>(mu);
+            check_structured_force::<3>(mu);
+        }
+    }
 
     #[test]
     fn uniform_pressure_gives_no_interior_force() {

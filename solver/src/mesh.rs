@@ -133,6 +133,21 @@ pub const fn simplices_per_cell(d: usize) -> usize {
     }
 }
 
+/// Axis orders π of the Kuhn simplex types of a square (2D) and a cube (3D),
+/// indexed by simplex type: the lexicographic order of [`permutations`].
+const KUHN_PERMS_2: [[usize; 2]; 2] = [[0, 1], [1, 0]];
+const KUHN_PERMS_3: [[usize; 3]; 6] = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+
+/// Axis order of simplex type `s`, folded to a constant when `s` is one.
+#[inline(always)]
+fn kuhn_perm<const D: usize>(s: usize) -> [usize; D] {
+    std::array::from_fn(|i| match D {
+        2 => KUHN_PERMS_2[s % 2][i],
+        3 => KUHN_PERMS_3[s % 6][i],
+        _ => i,
+    })
+}
+
 fn permutations<const D: usize>() -> Vec<[usize; D]> {
     fn rec<const D: usize>(cur: &mut Vec<usize>, out: &mut Vec<[usize; D]>) {
         if cur.len() == D {
@@ -421,6 +436,29 @@ impl<const D: usize> GridMesh<D> {
         &self.grads[e % simplices_per_cell(D)]
     }
 
+    /// Calls `f` with the axis order π of simplex type `s` (`s < D!`), so
+    /// that the vertices of the element are the corner path
+    /// `0 → e[π0] → e[π0]+e[π1] → …` and its shape gradients are
+    /// `∇N_0 = −e[π0]/h`, `∇N_k = (e[π(k−1)] − e[πk])/h`, `∇N_D = e[π(D−1)]/h`.
+    ///
+    /// Each simplex type gets its own copy of `f` with π a constant, so an
+    /// element pass can use that structure (a gradient component is a
+    /// difference of two nodal values, a force a column of the stress)
+    /// instead of multiplying by the mostly zero gradient vectors.
+    #[inline(always)]
+    pub(crate) fn with_simplex_perm<R>(&self, s: usize, f: impl FnOnce([usize; D]) -> R) -> R {
+        debug_assert!(s < simplices_per_cell(D));
+        match s {
+            0 => f(kuhn_perm::<D>(0)),
+            1 if D >= 2 => f(kuhn_perm::<D>(1)),
+            2 if D >= 3 => f(kuhn_perm::<D>(2)),
+            3 if D >= 3 => f(kuhn_perm::<D>(3)),
+            4 if D >= 3 => f(kuhn_perm::<D>(4)),
+            5 if D >= 3 => f(kuhn_perm::<D>(5)),
+            _ => unreachable!("simplex type {s} of {} in {D}D", simplices_per_cell(D)),
+        }
+    }
+
     /// Nodes of element `e` (first `D+1` used).
     #[inline]
     pub fn element_nodes(&self, e: usize) -> [usize; MAX_NODES] {
@@ -581,6 +619,31 @@ mod tests {
     fn comparison_table_matches_sorting_with_ties() {
         check_order_table::<2>();
         check_order_table::<3>();
+    }
+
+    fn check_simplex_perms<const D: usize>() {
+        let m = full::<D>(1);
+        for s in 0..simplices_per_cell(D) {
+            let perm = m.with_simplex_perm(s, |p| p);
+            assert_eq!(perm, m.types[s].perm, "type {s}");
+            // The gradients the structured element passes rely on.
+            let g = m.grads(s);
+            let mut want = [Vector::<D>::zeros(); MAX_NODES];
+            want[0][perm[0]] = -1.0 / m.h;
+            for k in 1..D {
+                want[k][perm[k - 1]] = 1.0 / m.h;
+                want[k][perm[k]] = -1.0 / m.h;
+            }
+            want[D][perm[D - 1]] = 1.0 / m.h;
+            assert_eq!(&want[..=D], &g[..=D], "type {s}");
+            assert_eq!(m.element_grads(s), g);
+        }
+    }
+
+    #[test]
+    fn simplex_perms_match_the_types() {
+        check_simplex_perms::<2>();
+        check_simplex_perms::<3>();
     }
 
     #[test]
