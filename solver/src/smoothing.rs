@@ -11,39 +11,37 @@
 
 use rayon::prelude::*;
 
-use crate::mesh::{GridMesh, Vector};
+use crate::mesh::{simplices_per_cell, GridMesh, Vector};
 use crate::transfer::{zero_outside, Elements, Span, PAR_MIN};
 
 /// Node-sized scratch for the smoothing average: the node means, and one
-/// pair of scatter buffers per thread (zero outside their spans).
+/// scatter buffer per thread (zero outside its span).
 #[derive(Debug, Clone)]
 pub struct SmoothingScratch {
-    sum: Vec<f64>,
-    /// Nodes of `sum` written last step.
+    mean: Vec<f64>,
+    /// Nodes of `mean` written last step.
     summed: Span,
     threads: Vec<NodeSums>,
     /// Element slots of `strain` written last step.
     strained: Span,
 }
 
-/// One thread's Σ V_e Δε_e and Σ V_e per node.
+/// One thread's `[Σ V_e Δε_e, Σ V_e]` per node, side by side so that an
+/// element adds to one place per node.
 #[derive(Debug, Clone)]
 struct NodeSums {
-    sum: Vec<f64>,
-    weight: Vec<f64>,
+    sums: Vec<[f64; 2]>,
     nodes: Span,
 }
 
 impl SmoothingScratch {
-    /// Scratch for `nodes` nodes, one buffer pair per thread of the current pool.
+    /// Scratch for `nodes` nodes, one buffer per thread of the current pool.
     pub fn new(nodes: usize) -> Self {
         let threads = rayon::current_num_threads().max(1);
         SmoothingScratch {
-            sum: vec![0.0; nodes],
+            mean: vec![0.0; nodes],
             summed: Span::EMPTY,
-            threads: (0..threads)
-                .map(|_| NodeSums { sum: vec![0.0; nodes], weight: vec![0.0; nodes], nodes: Span::EMPTY })
-                .collect(),
+            threads: (0..threads).map(|_| NodeSums { sums: vec![[0.0; 2]; nodes], nodes: Span::EMPTY }).collect(),
             strained: Span::EMPTY,
         }
     }
@@ -56,6 +54,9 @@ impl SmoothingScratch {
 ///
 /// Three passes: element values (scattering the filled ones to their nodes
 /// on the way), node means, and the smoothed element values.
+///
+/// On a Kuhn simplex with axis order π ([`GridMesh::with_simplex_perm`]) the
+/// divergence needs no gradient vectors: `∇·v = Σ_k (v_(k+1) − v_k)[πk] / h`.
 pub fn strain_increments<const D: usize>(
     mesh: &GridMesh<D>,
     velocity: &[Vector<D>],
@@ -69,82 +70,113 @@ pub fn strain_increments<const D: usize>(
     let (lo, n) = (r.start, r.len());
     zero_outside(&mut elems.strain, scratch.strained, active, 0.0);
     scratch.strained = active;
-    assert!(velocity.len() >= mesh.node_count() && elems.volume.len() >= mesh.element_slots());
+    let (nn, ne) = (mesh.node_count(), mesh.element_slots());
+    assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.filled.len() >= ne && r.end <= ne);
+    assert!(scratch.mean.len() >= nn && scratch.threads.iter().all(|b| b.sums.len() >= nn));
     let k = scratch.threads.len();
     let size = n.div_ceil(k).max(1);
+    let ns = simplices_per_cell(D);
+    let dt_h = dt / mesh.h;
     // Every element has the same volume on this mesh, so the volume weights are
     // equal; they are kept explicit for an unstructured mesh.
     let ve = mesh.element_volume();
     let (volume, filled) = (&elems.volume, &elems.filled);
     // Buffers that get no chunk (fewer elements than threads) must not keep last step's sums.
     for b in scratch.threads.iter_mut().skip(n.div_ceil(size)) {
-        b.sum[b.nodes.range()].fill(0.0);
-        b.weight[b.nodes.range()].fill(0.0);
+        b.sums[b.nodes.range()].fill([0.0; 2]);
         b.nodes = Span::EMPTY;
     }
     elems.strain[r.clone()].par_chunks_mut(size).zip(scratch.threads.par_iter_mut()).enumerate().for_each(
         |(t, (strain, b))| {
-            b.sum[b.nodes.range()].fill(0.0);
-            b.weight[b.nodes.range()].fill(0.0);
-            let mut touched = Span::EMPTY;
-            let (sum, weight) = (&mut b.sum[..], &mut b.weight[..]);
-            for (i, s) in strain.iter_mut().enumerate() {
-                let e = lo + t * size + i;
-                if volume[e] <= 0.0 {
+            b.sums[b.nodes.range()].fill([0.0; 2]);
+            let sums = &mut b.sums[..];
+            let block = lo + t * size..lo + t * size + strain.len();
+            let own = volume[block.clone()].iter().zip(&filled[block.clone()]);
+            for ((e, s), (&vol, &f)) in block.clone().zip(strain.iter_mut()).zip(own) {
+                if vol <= 0.0 {
                     *s = 0.0;
                     continue;
                 }
                 // SAFETY: `e` is an active element slot of `mesh` and `velocity` covers its nodes (asserted above).
                 let (nodes, _) = unsafe { mesh.element_unchecked(e) };
-                let grads = mesh.element_grads(e);
-                let mut div = 0.0;
-                for j in 0..=D {
-                    // SAFETY: as above.
-                    div += unsafe { velocity.get_unchecked(nodes[j]) }.dot(&grads[j]);
-                }
-                *s = div * dt;
-                if smooth.is_some() && filled[e] {
+                // Σ_k (v_(k+1) − v_k)[πk], one copy per simplex type.
+                let div_h = mesh.with_simplex_perm(
+                    e % ns,
+                    #[inline(always)]
+                    |perm| {
+                        // SAFETY: as above.
+                        let v = |j: usize, d: usize| unsafe { velocity.get_unchecked(nodes[j])[d] };
+                        let mut div = v(1, perm[0]) - v(0, perm[0]);
+                        for k in 1..D {
+                            div += v(k + 1, perm[k]) - v(k, perm[k]);
+                        }
+                        div
+                    },
+                );
+                *s = div_h * dt_h;
+                if smooth.is_some() && f {
+                    let add = [ve * *s, ve];
                     for &nd in &nodes[..=D] {
-                        sum[nd] += ve * *s;
-                        weight[nd] += ve;
+                        // SAFETY: the buffers cover every node (asserted above).
+                        let x = unsafe { sums.get_unchecked_mut(nd) };
+                        x[0] += add[0];
+                        x[1] += add[1];
                     }
-                    touched.cover(e, e);
                 }
             }
-            b.nodes = Span::nodes_of(touched, mesh);
+            b.nodes = if smooth.is_some() { Span::nodes_of(ends(filled, block), mesh) } else { Span::EMPTY };
         },
     );
     let Some(beta) = smooth else { return };
     node_means(scratch);
-    let mean = &scratch.sum;
-    let inv = 1.0 / (D as f64 + 1.0);
+    let mean = &scratch.mean;
+    let (w_mean, w_own) = (beta / (D as f64 + 1.0), 1.0 - beta);
     elems.strain[r].par_iter_mut().zip(filled[lo..lo + n].par_iter()).enumerate().with_min_len(PAR_MIN).for_each(
         |(i, (s, &f))| {
             if f {
-                let nodes = mesh.element_nodes(lo + i);
-                let acc: f64 = nodes[..=D].iter().map(|&nd| mean[nd]).sum();
-                *s = beta * acc * inv + (1.0 - beta) * *s;
+                // SAFETY: `lo + i` is an active element slot and `mean` covers every node (asserted above).
+                let (nodes, _) = unsafe { mesh.element_unchecked(lo + i) };
+                let m = |j: usize| unsafe { *mean.get_unchecked(nodes[j]) };
+                let mut acc = m(0);
+                for j in 1..=D {
+                    acc += m(j);
+                }
+                *s = w_mean * acc + w_own * *s;
             }
         },
     );
 }
 
-/// Sums the threads' node buffers and leaves in `scratch.sum` the
+/// The elements of `block` marked in `marked` lie in the returned span: it is
+/// `block` without the unmarked slots at its ends.
+fn ends(marked: &[bool], block: std::ops::Range<usize>) -> Span {
+    let m = &marked[block.clone()];
+    let mut s = Span::EMPTY;
+    if let (Some(first), Some(last)) = (m.iter().position(|&x| x), m.iter().rposition(|&x| x)) {
+        s.cover(block.start + first, block.start + last);
+    }
+    s
+}
+
+/// Sums the threads' node buffers and leaves in `scratch.mean` the
 /// volume-weighted mean of the filled elements' values at each node they
 /// touch (zero elsewhere).
 fn node_means(scratch: &mut SmoothingScratch) {
     let span = scratch.threads.iter().fold(Span::EMPTY, |s, b| s.union(b.nodes));
-    zero_outside(&mut scratch.sum, scratch.summed, span, 0.0);
+    zero_outside(&mut scratch.mean, scratch.summed, span, 0.0);
     scratch.summed = span;
     let r = span.range();
     let lo = r.start;
     let threads = &scratch.threads;
-    scratch.sum[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, m)| {
-        let i = lo + i;
-        let (mut a, mut w) = (0.0, 0.0);
-        for b in threads {
-            a += b.sum[i];
-            w += b.weight[i];
+    assert!(threads.iter().all(|b| b.sums.len() >= r.end));
+    scratch.mean[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, m)| {
+        // SAFETY: `lo + i` lies in the span, which every buffer covers (asserted above).
+        let sum = |b: &NodeSums| unsafe { *b.sums.get_unchecked(lo + i) };
+        let [mut a, mut w] = sum(&threads[0]);
+        for b in &threads[1..] {
+            let [x, y] = sum(b);
+            a += x;
+            w += y;
         }
         *m = if w > 0.0 { a / w } else { 0.0 };
     });
@@ -154,6 +186,69 @@ fn node_means(scratch: &mut SmoothingScratch) {
 mod tests {
     use super::*;
     use crate::mesh::CellKind;
+
+    /// The structured divergence and the smoothing agree with the gradient
+    /// vectors and a plain per-node average, for every simplex type.
+    fn check_against_dense<const D: usize>() {
+        let mut mesh = GridMesh::<D>::new(0.1, [0; D], [3; D]);
+        for c in 0..mesh.cell_count() {
+            mesh.set_kind(c, CellKind::Domain);
+        }
+        let (n, nn, ve) = (mesh.element_slots(), mesh.node_count(), mesh.element_volume());
+        let mut seed = 11u64;
+        let mut noise = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        };
+        let mut elems = Elements::new::<D>(n);
+        for e in 0..n {
+            let r = noise();
+            elems.volume[e] = if r < -0.6 { 0.0 } else { ve * (0.5 + 0.5 * r.abs()) };
+            elems.filled[e] = elems.volume[e] > 0.0 && r > 0.0;
+        }
+        let vel: Vec<Vector<D>> = (0..nn).map(|_| Vector::<D>::from_fn(|_, _| noise())).collect();
+        let dt = 1e-3;
+        let raw: Vec<f64> = (0..n)
+            .map(|e| {
+                if elems.volume[e] <= 0.0 {
+                    return 0.0;
+                }
+                let (nodes, grads) = (mesh.element_nodes(e), mesh.element_grads(e));
+                (0..=D).map(|j| vel[nodes[j]].dot(&grads[j])).sum::<f64>() * dt
+            })
+            .collect();
+        let mut scratch = SmoothingScratch::new(nn);
+        strain_increments(&mesh, &vel, dt, None, &mut elems, &mut scratch);
+        let tol = 1e-12 * raw.iter().fold(0.0f64, |m, s| m.max(s.abs()));
+        for e in 0..n {
+            assert!((elems.strain[e] - raw[e]).abs() <= tol, "element {e}: {} vs {}", elems.strain[e], raw[e]);
+        }
+        let beta = 0.7;
+        let (mut sum, mut weight) = (vec![0.0; nn], vec![0.0; nn]);
+        for e in (0..n).filter(|&e| elems.filled[e]) {
+            for &nd in &mesh.element_nodes(e)[..=D] {
+                sum[nd] += ve * raw[e];
+                weight[nd] += ve;
+            }
+        }
+        strain_increments(&mesh, &vel, dt, Some(beta), &mut elems, &mut scratch);
+        for e in 0..n {
+            let want = if elems.filled[e] {
+                let nodes = mesh.element_nodes(e);
+                let mean: f64 = nodes[..=D].iter().map(|&nd| sum[nd] / weight[nd]).sum::<f64>() / (D as f64 + 1.0);
+                beta * mean + (1.0 - beta) * raw[e]
+            } else {
+                raw[e]
+            };
+            assert!((elems.strain[e] - want).abs() <= tol, "element {e}: {} vs {want}", elems.strain[e]);
+        }
+    }
+
+    #[test]
+    fn structured_divergence_and_smoothing_match_the_dense_ones() {
+        check_against_dense::<2>();
+        check_against_dense::<3>();
+    }
 
     #[test]
     fn smoothing_keeps_uniform_compression_and_spreads_a_spike() {
