@@ -75,7 +75,6 @@ pub fn strain_increments<const D: usize>(
     assert!(scratch.mean.len() >= nn && scratch.threads.iter().all(|b| b.sums.len() >= nn));
     let k = scratch.threads.len();
     let size = n.div_ceil(k).max(1);
-    let ns = simplices_per_cell(D);
     let dt_h = dt / mesh.h;
     // Every element has the same volume on this mesh, so the volume weights are
     // equal; they are kept explicit for an unstructured mesh.
@@ -100,8 +99,9 @@ pub fn strain_increments<const D: usize>(
                 // SAFETY: `e` is an active element slot of `mesh` and `velocity` covers its nodes (asserted above).
                 let (nodes, _) = unsafe { mesh.element_unchecked(e) };
                 // Σ_k (v_(k+1) − v_k)[πk], one copy per simplex type.
+                // (`D!` written here, not captured: the closure would read it from memory.)
                 let div_h = mesh.with_simplex_perm(
-                    e % ns,
+                    e % simplices_per_cell(D),
                     #[inline(always)]
                     |perm| {
                         // SAFETY: as above.
