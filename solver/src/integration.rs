@@ -243,7 +243,10 @@ fn element_force<const D: usize>(
             for k in 0..D {
                 hl.set_column(perm[k], &(v[k + 1] - v[k]));
             }
-            let sigma = water.viscous_stress(&hl) * (a * inv_h);
+            // (w/h) × the viscous stress of L = hL / h: the stress is linear in μ
+            // and in L, so it is that of water of viscosity (w/h) μ/h at hL.
+            let scaled = Water { mu: a * inv_h * water.mu, ..*water };
+            let sigma = scaled.viscous_stress(&hl);
             for k in 0..D {
                 c[k] = sigma.column(perm[k]).into_owned();
                 c[k][perm[k]] -= a * p;
