@@ -54,7 +54,8 @@ pub fn nodal_accelerations<const D: usize>(
         let n = lo + i;
         let mut a = if m > 0.0 {
             let mut f = Vector::<D>::zeros();
-            for b in acc {
+            // A buffer is zero outside the nodes it wrote.
+            for b in acc.iter().filter(|b| b.force_nodes.contains(n)) {
                 f += b.force[n];
             }
             f / m + gravity

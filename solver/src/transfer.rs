@@ -78,6 +78,11 @@ impl Span {
             Span::EMPTY
         }
     }
+    /// Whether `i` lies in the span.
+    #[inline]
+    pub fn contains(self, i: usize) -> bool {
+        self.lo <= i && i < self.hi
+    }
     /// The indices, empty for an empty span.
     #[inline]
     pub fn range(self) -> std::ops::Range<usize> {
@@ -524,8 +529,10 @@ pub fn reduce_mapping<const D: usize>(
         .zip(grid.velocity[r].par_iter_mut());
     out.enumerate().with_min_len(PAR_MIN).for_each(|(i, (((m, p), v), u))| {
         let n = lo + i;
-        let mut s = acc[0].node[n];
-        for a in &acc[1..] {
+        // A buffer is zero outside its span: only the ones covering `n` are read
+        // (with sorted points, two buffers overlap on a seam only).
+        let mut s = NodeSum::ZERO;
+        for a in acc.iter().filter(|a| a.nodes.contains(n)) {
             let t = &a.node[n];
             s.mass += t.mass;
             s.momentum += t.momentum;
@@ -544,8 +551,8 @@ pub fn reduce_mapping<const D: usize>(
         .zip(elems.mass[r.clone()].par_iter_mut())
         .zip(elems.edge_mass[r].par_iter_mut());
     out.enumerate().with_min_len(PAR_MIN).for_each(|(i, ((v, m), em))| {
-        let mut s = acc[0].elem[lo + i];
-        for a in &acc[1..] {
+        let mut s = ElemSum::ZERO;
+        for a in acc.iter().filter(|a| a.elems.contains(lo + i)) {
             let t = &a.elem[lo + i];
             s.volume += t.volume;
             s.mass += t.mass;
@@ -638,7 +645,7 @@ pub fn remap_momentum<const D: usize>(
     out.zip(mass).enumerate().with_min_len(PAR_MIN).for_each(|(i, ((p, v), &m))| {
         let i = first + i;
         let mut s = *p + accel[i] * (m * dt);
-        for a in acc {
+        for a in acc.iter().filter(|a| a.force_nodes.contains(i)) {
             s += a.force[i];
         }
         *p = s;
