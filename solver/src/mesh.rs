@@ -493,6 +493,53 @@ impl<const D: usize> GridMesh<D> {
         (out, kind)
     }
 
+    /// The nodes of element `e` (first `D+1` used) without bounds checks:
+    /// [`GridMesh::element_unchecked`] without reading the cell's kind, for a
+    /// pass that needs the kind only now and then.
+    ///
+    /// # Safety
+    /// `e < self.element_slots()`.
+    #[inline(always)]
+    pub(crate) unsafe fn element_nodes_unchecked(&self, e: usize) -> [usize; MAX_NODES] {
+        let ns = simplices_per_cell(D);
+        let (c, s) = (e / ns, e % ns);
+        debug_assert!(c < self.base_nodes.len());
+        // SAFETY: `c < cell_count` as `e < cell_count * ns`; the table has one entry per cell.
+        let base = unsafe { *self.base_nodes.get_unchecked(c) as usize };
+        let off = &self.offsets[s];
+        let mut out = [0; MAX_NODES];
+        for k in 0..=D {
+            out[k] = base + off[k] as usize;
+        }
+        out
+    }
+
+    /// Kind of the cell of element `e`, without a bounds check.
+    ///
+    /// # Safety
+    /// `e < self.element_slots()`.
+    #[inline(always)]
+    pub(crate) unsafe fn element_kind_unchecked(&self, e: usize) -> CellKind {
+        let c = e / simplices_per_cell(D);
+        debug_assert!(c < self.kinds.len());
+        // SAFETY: `c < cell_count` as `e < cell_count * D!`.
+        unsafe { *self.kinds.get_unchecked(c) }
+    }
+
+    /// [`GridMesh::locate`] for the common case of the position pass: the
+    /// location of `x` if it lies in a domain or inflow cell, `None` if it is
+    /// outside the grid or in an absent or outflow cell.
+    #[inline(always)]
+    pub(crate) fn locate_in_domain(&self, x: &Vector<D>) -> Option<Location> {
+        let loc = self.locate(x)?;
+        debug_assert!(loc.cell < self.kinds.len());
+        // SAFETY: `locate` returns only cells with every index `i_d <
+        // cells_f[d]`, so `cell = Σ i_d · cell_stride[d] < Π cells[d]`, the
+        // length of `kinds` (all three fixed at construction and private).
+        let kind = unsafe { *self.kinds.get_unchecked(loc.cell) };
+        matches!(kind, CellKind::Domain | CellKind::Inflow(_)).then_some(loc)
+    }
+
     /// The lowest and highest node of the elements `first..=last`: the lower
     /// corner of `first`'s cell and the upper corner of `last`'s (node ids
     /// grow with cell ids, so every node of the elements in between lies in

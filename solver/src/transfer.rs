@@ -859,85 +859,133 @@ struct Block<'a, const D: usize> {
 /// Steps 4–8 for one block: updates the points' velocities, moves the
 /// points, updates their density, and leaves the new location of every point
 /// that stays in `elem`/`weights`; points that leave are flagged instead.
+///
+/// The loop runs by index over the block's fields (one length check for
+/// all of them) and keeps its sums and extremes in locals; what only the
+/// points that leave a present cell need is in [`relocate`], out of line,
+/// so that the common case keeps its values in registers.
 #[inline(always)]
 fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: &mut PassStats) {
     let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
     let (velocity, accel, filled, compression, smoothed) =
         (inp.velocity, inp.accel, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
+    let (dt, smooth_pressure, free_surface_fill) = (inp.dt, inp.smooth_pressure, inp.free_surface_fill);
+    let (rho_min, rho0) = (water.rho_min, water.rho0);
+    let n = b.x.len();
+    assert!(
+        b.v.len() == n && b.density.len() == n && b.elem.len() == n && b.weights.len() == n && b.flags.len() == n,
+        "block fields of different lengths"
+    );
     let mut finite = 0.0;
-    let moving = b.x.iter_mut().zip(b.density.iter_mut()).zip(b.elem.iter_mut().zip(b.weights.iter_mut()));
-    for (((x, rho), (le, lw)), (flag, v)) in moving.zip(b.flags.iter_mut().zip(b.v.iter_mut())) {
+    let (mut max_speed2, mut min_density, mut max_density) = (st.max_speed2, st.min_density, st.max_density);
+    for i in 0..n {
+        // SAFETY: `i < n`, the length of every field of the block (asserted above).
+        let (x, v, rho, le, lw) =
+            unsafe { (at_mut(b.x, i), at_mut(b.v, i), at_mut(b.density, i), at_mut(b.elem, i), at_mut(b.weights, i)) };
         let e = *le as usize;
         // SAFETY: `e` is an element of `mesh` (`locs.check` in the caller),
         // its nodes are nodes of `mesh`; the node and element fields cover
         // them (asserted by the caller).
-        let (nd, kind, vn, an, filled, compression, smoothed) = unsafe {
-            let (nd, kind) = mesh.element_unchecked(e);
-            let (mut vn, mut an) = (Vector::<D>::zeros(), Vector::<D>::zeros());
-            for j in 0..=D {
+        let (nd, vn, an, filled) = unsafe {
+            let nd = mesh.element_nodes_unchecked(e);
+            // The sums start from the first term (not from zero: `0 + a` costs an addition).
+            let (mut vn, mut an) = (at(velocity, nd[0]) * lw[0], at(accel, nd[0]) * lw[0]);
+            for j in 1..=D {
                 vn += at(velocity, nd[j]) * lw[j];
                 an += at(accel, nd[j]) * lw[j];
             }
-            (nd, kind, vn, an, *at(filled, e), *at(compression, e), *at(smoothed, e))
+            (nd, vn, an, *at(filled, e))
         };
-        // Step 4 (its nodal side is `remap_momentum`), then step 5.
-        *v += an * inp.dt;
-        let old = *x;
-        *x += vn * inp.dt;
+        // Step 4 (its nodal side is `remap_momentum`), then step 5. The old
+        // position stays in `x` until the new one is located.
+        *v += an * dt;
+        let mut to = *x + vn * dt;
 
-        let mut r = if inp.smooth_pressure && filled {
-            smoothed
+        // SAFETY (both reads): `e` is an element of `mesh`, see above.
+        let mut r = if smooth_pressure && filled {
+            unsafe { *at(smoothed, e) }
         } else {
             // Clamped at cavitation (a NaN stays NaN for the check below).
-            let r = *rho * compression;
-            if r < water.rho_min {
-                water.rho_min
+            let r = *rho * unsafe { *at(compression, e) };
+            if r < rho_min {
+                rho_min
             } else {
                 r
             }
         };
         // The fill ratio (three divisions) is only needed in partly filled elements.
-        if !filled && matches!(kind, CellKind::Domain) && fill_ratio(inp, &nd, lw) < inp.free_surface_fill {
+        // SAFETY: `e` is an element of `mesh`, see above.
+        if !filled
+            && matches!(unsafe { mesh.element_kind_unchecked(e) }, CellKind::Domain)
+            && fill_ratio(inp, &nd, lw) < free_surface_fill
+        {
             // Free surface: no pressure (keep an expansion, drop a compression).
-            if r > water.rho0 {
-                r = water.rho0;
+            if r > rho0 {
+                r = rho0;
             }
         }
         *rho = r;
         let s2 = v.norm_squared();
         // A NaN or infinity anywhere makes the block's sum non-finite.
-        finite += s2 + r + x.sum();
-        st.max_speed2 = if s2 > st.max_speed2 { s2 } else { st.max_speed2 };
-        st.min_density = if r < st.min_density { r } else { st.min_density };
-        st.max_density = if r > st.max_density { r } else { st.max_density };
+        finite += s2 + r + to.sum();
+        max_speed2 = if s2 > max_speed2 { s2 } else { max_speed2 };
+        min_density = if r < min_density { r } else { min_density };
+        max_density = if r > max_density { r } else { max_density };
 
         // Where the point went: the common case is a present cell.
-        let loc = match mesh.locate(x) {
-            Some(loc) if matches!(mesh.kind(loc.cell), CellKind::Domain | CellKind::Inflow(_)) => loc,
-            _ => match destination(mesh, &old, x) {
-                Destination::Stay => locate(mesh, x),
-                Destination::Projected => {
-                    st.projected += 1;
-                    locate(mesh, x)
-                }
-                Destination::Outflow(id) => {
-                    *flag = id as u8 + 1;
-                    st.flagged += 1;
-                    continue;
-                }
-                Destination::Escaped => {
-                    *flag = FLAG_ESCAPED;
-                    st.flagged += 1;
-                    st.escaped += 1;
+        let loc = match mesh.locate_in_domain(&to) {
+            Some(loc) => loc,
+            // SAFETY: `i < n`, see above.
+            None => match relocate(mesh, x, &mut to, unsafe { at_mut(b.flags, i) }, st) {
+                Some(loc) => loc,
+                None => {
+                    *x = to;
                     continue;
                 }
             },
         };
+        *x = to;
         *le = loc.elem as u32;
         lw[..=D].copy_from_slice(&loc.weights[..=D]);
     }
+    st.max_speed2 = max_speed2;
+    st.min_density = min_density;
+    st.max_density = max_density;
     if !finite.is_finite() {
         flag_non_finite(b.x, b.v, b.density, b.flags, st);
+    }
+}
+
+/// The rare case of [`move_block`]: a point that moved from `old` to `x`
+/// and is not in a domain or inflow cell there. Returns its location where
+/// [`destination`] leaves it (projecting `x` back where it cut a corner), or
+/// flags it and returns `None` if it entered an outflow or left the mesh.
+#[cold]
+#[inline(never)]
+fn relocate<const D: usize>(
+    mesh: &GridMesh<D>,
+    old: &Vector<D>,
+    x: &mut Vector<D>,
+    flag: &mut u8,
+    st: &mut PassStats,
+) -> Option<Location> {
+    match destination(mesh, old, x) {
+        Destination::Stay => Some(locate(mesh, x)),
+        Destination::Projected => {
+            st.projected += 1;
+            Some(locate(mesh, x))
+        }
+        Destination::Outflow(id) => {
+            *flag = id as u8 + 1;
+            st.flagged += 1;
+            None
+        }
+        Destination::Escaped => {
+            *flag = FLAG_ESCAPED;
+            st.flagged += 1;
+            st.escaped += 1;
+            None
+        }
     }
 }
 
