@@ -193,9 +193,13 @@ fn sorted_decreasing<const D: usize>(mut s: [f64; D]) -> [f64; D] {
     #[inline(always)]
     fn exchange<const D: usize>(s: &mut [f64; D], i: usize, j: usize) {
         let (a, b) = (s[i], s[j]);
-        // Plain comparisons (not `f64::max`): the values are finite here.
+        // Plain comparisons (not `f64::max`): the values are finite here,
+        // so `a > b` and `a < b` differ only where `a == b`, and either
+        // value does then (at most the sign of a zero weight changes). Two
+        // different tests make a `maxsd` and a `minsd`; one test for both
+        // made the compiler select between swapped vector lanes.
         s[i] = if a > b { a } else { b };
-        s[j] = if a > b { b } else { a };
+        s[j] = if a < b { a } else { b };
     }
     if D >= 2 {
         exchange(&mut s, 0, 1);
@@ -258,6 +262,9 @@ impl<const D: usize> GridMesh<D> {
         for (s, t) in types.iter().enumerate() {
             type_by_order[order_code_of_perm(&t.perm)] = s as u8;
         }
+        // `locate` relies on both.
+        assert!(D > 2 || (0..types.len()).all(|s| type_by_order[s] as usize == s));
+        assert!(cell_stride[0] == 1 && node_stride[0] == 1);
         let mut offsets = [[0u32; MAX_NODES]; 8];
         let mut grads = [[Vector::<D>::zeros(); MAX_NODES]; 8];
         for (s, t) in types.iter().enumerate() {
@@ -395,19 +402,34 @@ impl<const D: usize> GridMesh<D> {
     #[inline(always)]
     pub fn locate(&self, x: &Vector<D>) -> Option<Location> {
         let inv_h = self.inv_h;
-        let mut c = 0usize;
-        let mut base = 0usize;
-        let mut xi = [0.0f64; D];
+        let r: [f64; D] = std::array::from_fn(|d| (x[d] - self.origin[d]) * inv_h);
+        // One branch for all axes: the tests are combined without
+        // short-circuiting (NaN is outside). In range, truncation equals the
+        // floor (see [`grid_index`]).
+        let mut inside = true;
         for d in 0..D {
-            let r = (x[d] - self.origin[d]) * inv_h;
-            let i = grid_index(r, self.cells_f[d])?;
-            c += i * self.cell_stride[d];
-            base += i * self.node_stride[d];
-            xi[d] = r - i as i32 as f64;
+            inside &= (r[d] >= 0.0) & (r[d] < self.cells_f[d]);
         }
+        if !inside {
+            return None;
+        }
+        // SAFETY: every `r[d]` is finite and in `[0, cells)`, which fits an
+        // `i32` (checked in `new`).
+        let i: [i32; D] = std::array::from_fn(|d| unsafe { r[d].to_int_unchecked::<i32>() });
+        // The indices are non-negative, so `as u32` widens them for free.
+        // The first axis has stride 1 (`new`) in both numberings.
+        let mut c = i[0] as u32 as usize;
+        let mut base = c;
+        for d in 1..D {
+            c += i[d] as u32 as usize * self.cell_stride[d];
+            base += i[d] as u32 as usize * self.node_stride[d];
+        }
+        let xi: [f64; D] = std::array::from_fn(|d| r[d] - i[d] as f64);
         // The order of the axes by decreasing local coordinate names the simplex.
-        // Masked: the tables have eight rows, so indexing needs no check.
-        let stype = (self.type_by_order[order_code(&xi) & 7] & 7) as usize;
+        // Masked: the tables have eight rows, so indexing needs no check. Up
+        // to two dimensions the table is the identity (one pattern per type).
+        let code = order_code(&xi);
+        let stype = if D <= 2 { code } else { (self.type_by_order[code & 7] & 7) as usize };
         // The weights are the gaps between the sorted local coordinates.
         let s = sorted_decreasing(xi);
         let mut weights = [0.0; MAX_NODES];

@@ -817,7 +817,7 @@ pub fn move_points<const D: usize>(
                     weights: &mut weights[b.clone()],
                     flags: &mut flags[b.clone()],
                 };
-                move_block(inp, block, &mut st);
+                let any_flagged = move_block(inp, block, &mut st);
                 // SAFETY: the elements in `elem` are elements of `mesh` (kept
                 // by `move_block` from `locate`), which the buffers cover.
                 unsafe {
@@ -832,6 +832,7 @@ pub fn move_points<const D: usize>(
                         node,
                         esum,
                         &mut elements,
+                        any_flagged,
                     )
                 };
                 lo = hi;
@@ -859,13 +860,15 @@ struct Block<'a, const D: usize> {
 /// Steps 4–8 for one block: updates the points' velocities, moves the
 /// points, updates their density, and leaves the new location of every point
 /// that stays in `elem`/`weights`; points that leave are flagged instead.
+/// Returns whether any point of the block is flagged.
 ///
 /// The loop runs by index over the block's fields (one length check for
-/// all of them) and keeps its sums and extremes in locals; what only the
-/// points that leave a present cell need is in [`relocate`], out of line,
-/// so that the common case keeps its values in registers.
+/// all of them) and keeps its sums and extremes in locals. A point that does
+/// not land in a domain or inflow cell is only marked ([`PENDING`], its old
+/// position and location kept) and settled after the loop ([`settle_block`]),
+/// so that the common case makes no call and keeps its values in registers.
 #[inline(always)]
-fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: &mut PassStats) {
+fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: &mut PassStats) -> bool {
     let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
     let (velocity, accel, filled, compression, smoothed) =
         (inp.velocity, inp.accel, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
@@ -877,7 +880,9 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: 
         "block fields of different lengths"
     );
     let mut finite = 0.0;
-    let (mut max_speed2, mut min_density, mut max_density) = (st.max_speed2, st.min_density, st.max_density);
+    let mut pending = false;
+    // The extremes side by side (the compiler keeps them in vector registers).
+    let mut max = [st.max_speed2, st.max_density, -st.min_density];
     for i in 0..n {
         // SAFETY: `i < n`, the length of every field of the block (asserted above).
         let (x, v, rho, le, lw) =
@@ -888,18 +893,11 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: 
         // them (asserted by the caller).
         let (nd, vn, an, filled) = unsafe {
             let nd = mesh.element_nodes_unchecked(e);
-            // The sums start from the first term (not from zero: `0 + a` costs an addition).
-            let (mut vn, mut an) = (at(velocity, nd[0]) * lw[0], at(accel, nd[0]) * lw[0]);
-            for j in 1..=D {
-                vn += at(velocity, nd[j]) * lw[j];
-                an += at(accel, nd[j]) * lw[j];
-            }
-            (nd, vn, an, *at(filled, e))
+            (nd, gather(velocity, &nd, lw), gather(accel, &nd, lw), *at(filled, e))
         };
-        // Step 4 (its nodal side is `remap_momentum`), then step 5. The old
-        // position stays in `x` until the new one is located.
+        // Step 4 (its nodal side is `remap_momentum`), then step 5.
         *v += an * dt;
-        let mut to = *x + vn * dt;
+        let to = *x + vn * dt;
 
         // SAFETY (both reads): `e` is an element of `mesh`, see above.
         let mut r = if smooth_pressure && filled {
@@ -928,63 +926,106 @@ fn move_block<const D: usize>(inp: &PositionInputs<'_, D>, b: Block<'_, D>, st: 
         let s2 = v.norm_squared();
         // A NaN or infinity anywhere makes the block's sum non-finite.
         finite += s2 + r + to.sum();
-        max_speed2 = if s2 > max_speed2 { s2 } else { max_speed2 };
-        min_density = if r < min_density { r } else { min_density };
-        max_density = if r > max_density { r } else { max_density };
+        // The least density as the greatest of its negation (exact, and NaN is skipped as before).
+        for (m, a) in max.iter_mut().zip([s2, r, -r]) {
+            *m = if a > *m { a } else { *m };
+        }
 
         // Where the point went: the common case is a present cell.
-        let loc = match mesh.locate_in_domain(&to) {
-            Some(loc) => loc,
+        if let Some(loc) = mesh.locate_in_domain(&to) {
+            *x = to;
+            *le = loc.elem as u32;
+            lw[..=D].copy_from_slice(&loc.weights[..=D]);
+        } else {
             // SAFETY: `i < n`, see above.
-            None => match relocate(mesh, x, &mut to, unsafe { at_mut(b.flags, i) }, st) {
-                Some(loc) => loc,
-                None => {
-                    *x = to;
-                    continue;
-                }
-            },
-        };
-        *x = to;
-        *le = loc.elem as u32;
-        lw[..=D].copy_from_slice(&loc.weights[..=D]);
+            unsafe { *at_mut(b.flags, i) = PENDING };
+            pending = true;
+        }
     }
-    st.max_speed2 = max_speed2;
-    st.min_density = min_density;
-    st.max_density = max_density;
+    [st.max_speed2, st.max_density] = [max[0], max[1]];
+    st.min_density = -max[2];
+    if pending {
+        settle_block(inp, b.x, b.elem, b.weights, b.flags, st);
+    }
     if !finite.is_finite() {
         flag_non_finite(b.x, b.v, b.density, b.flags, st);
+        return true;
     }
+    pending
 }
 
-/// The rare case of [`move_block`]: a point that moved from `old` to `x`
-/// and is not in a domain or inflow cell there. Returns its location where
-/// [`destination`] leaves it (projecting `x` back where it cut a corner), or
-/// flags it and returns `None` if it entered an outflow or left the mesh.
+/// Mark of a point that [`move_block`] left for [`settle_block`]: until
+/// then the only flags set in a block are these marks, and `settle_block`
+/// replaces each of them by the point's flag (0 if it stays).
+const PENDING: u8 = 1;
+
+/// `Σ_j f[nodes[j]] w_j` over an element's `D + 1` nodes, the sum started
+/// from the first term (`0 + a` would cost an addition). [`move_block`] and
+/// [`settle_block`] both use it, so they compute the same value.
+///
+/// # Safety
+/// The nodes are below `f.len()`.
+#[inline(always)]
+unsafe fn gather<const D: usize>(f: &[Vector<D>], nodes: &[usize; MAX_NODES], w: &[f64; MAX_NODES]) -> Vector<D> {
+    // SAFETY: the caller's contract.
+    let mut s = unsafe { at(f, nodes[0]) } * w[0];
+    for j in 1..=D {
+        // SAFETY: the caller's contract.
+        s += unsafe { at(f, nodes[j]) } * w[j];
+    }
+    s
+}
+
+/// The rare case of [`move_block`], after its loop: every [`PENDING`] point,
+/// still at its old position and location, did not land in a domain or
+/// inflow cell. Moves it to where [`destination`] leaves it (projecting it
+/// back where it cut a corner) and locates it there, or flags it if it
+/// entered an outflow or left the mesh.
 #[cold]
 #[inline(never)]
-fn relocate<const D: usize>(
-    mesh: &GridMesh<D>,
-    old: &Vector<D>,
-    x: &mut Vector<D>,
-    flag: &mut u8,
+fn settle_block<const D: usize>(
+    inp: &PositionInputs<'_, D>,
+    x: &mut [Vector<D>],
+    elem: &mut [u32],
+    weights: &mut [[f64; MAX_NODES]],
+    flags: &mut [u8],
     st: &mut PassStats,
-) -> Option<Location> {
-    match destination(mesh, old, x) {
-        Destination::Stay => Some(locate(mesh, x)),
-        Destination::Projected => {
-            st.projected += 1;
-            Some(locate(mesh, x))
+) {
+    let mesh = inp.mesh;
+    covers(inp.velocity, mesh.node_count(), "velocities");
+    let points = x.iter_mut().zip(elem.iter_mut().zip(weights.iter_mut()));
+    for ((x, (le, lw)), flag) in points.zip(flags.iter_mut()) {
+        if *flag == 0 {
+            continue;
         }
-        Destination::Outflow(id) => {
-            *flag = id as u8 + 1;
-            st.flagged += 1;
-            None
-        }
-        Destination::Escaped => {
-            *flag = FLAG_ESCAPED;
-            st.flagged += 1;
-            st.escaped += 1;
-            None
+        // The step `move_block` made, again (the same operations, so the same value).
+        // SAFETY: `*le` is still the element `move_block` read, an element
+        // of `mesh`, whose nodes the velocities cover (asserted above).
+        let vn = unsafe { gather(inp.velocity, &mesh.element_nodes_unchecked(*le as usize), lw) };
+        let mut to = *x + vn * inp.dt;
+        let loc = match destination(mesh, x, &mut to) {
+            Destination::Stay => Some(locate(mesh, &to)),
+            Destination::Projected => {
+                st.projected += 1;
+                Some(locate(mesh, &to))
+            }
+            Destination::Outflow(id) => {
+                *flag = id as u8 + 1;
+                st.flagged += 1;
+                None
+            }
+            Destination::Escaped => {
+                *flag = FLAG_ESCAPED;
+                st.flagged += 1;
+                st.escaped += 1;
+                None
+            }
+        };
+        *x = to;
+        if let Some(loc) = loc {
+            *flag = 0;
+            *le = loc.elem as u32;
+            lw[..=D].copy_from_slice(&loc.weights[..=D]);
         }
     }
 }
@@ -1016,7 +1057,8 @@ fn flag_non_finite<const D: usize>(
 }
 
 /// Step 1 for one block of moved points: maps every unflagged point at its
-/// location into the scatter buffers.
+/// location into the scatter buffers. `any_flagged` is false only if no
+/// point of the block is flagged.
 ///
 /// # Safety
 /// Every element in `elem` of an unflagged point is an element of `mesh`,
@@ -1034,20 +1076,58 @@ unsafe fn map_block<const D: usize>(
     node: &mut [NodeSum<D>],
     esum: &mut [ElemSum],
     elements: &mut Span,
+    any_flagged: bool,
 ) {
-    let points = v.iter().zip(mass).zip(density);
-    for (((&e, w), &flag), ((v, &m), &r)) in elem.iter().zip(weights).zip(flags).zip(points) {
-        if flag != 0 {
+    // Two copies of the loop: most blocks have no flagged point.
+    let span = if any_flagged {
+        // SAFETY: the caller's contract.
+        unsafe { map_points::<D, true>(elem, weights, flags, v, mass, density, mesh, node, esum) }
+    } else {
+        // SAFETY: the caller's contract.
+        unsafe { map_points::<D, false>(elem, weights, flags, v, mass, density, mesh, node, esum) }
+    };
+    *elements = elements.union(span);
+}
+
+/// The loop of [`map_block`], skipping flagged points if `SKIP`, and the
+/// span of the element slots it wrote (kept in a local, so that it stays in
+/// registers).
+///
+/// # Safety
+/// As [`map_block`], and no point is flagged unless `SKIP`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn map_points<const D: usize, const SKIP: bool>(
+    elem: &[u32],
+    weights: &[[f64; MAX_NODES]],
+    flags: &[u8],
+    v: &[Vector<D>],
+    mass: &[f64],
+    density: &[f64],
+    mesh: &GridMesh<D>,
+    node: &mut [NodeSum<D>],
+    esum: &mut [ElemSum],
+) -> Span {
+    let n = elem.len();
+    assert!(
+        weights.len() == n && flags.len() == n && v.len() == n && mass.len() == n && density.len() == n,
+        "block fields of different lengths"
+    );
+    let mut span = Span::EMPTY;
+    for i in 0..n {
+        // SAFETY: `i < n`, the length of every field of the block (asserted above).
+        if SKIP && unsafe { *at(flags, i) } != 0 {
             continue;
         }
-        let e = e as usize;
-        let vol = m / r;
-        // SAFETY: the caller's contract.
+        // SAFETY: as above; then the caller's contract.
         unsafe {
-            let (nd, _) = mesh.element_unchecked(e);
-            scatter_point(node, esum, &nd, w, e, m, vol, v * m, elements);
+            let (e, w, m) = (*at(elem, i) as usize, at(weights, i), *at(mass, i));
+            let vol = m / *at(density, i);
+            let nd = mesh.element_nodes_unchecked(e);
+            scatter_point(node, esum, &nd, w, e, m, vol, at(v, i) * m, &mut span);
         }
     }
+    span
 }
 
 /// Nodal fill ratio (mapped point volume over the node's full share)
