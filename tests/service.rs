@@ -431,7 +431,17 @@ async fn fifty_jobs_all_finish_and_the_queue_limit_holds() {
     for _ in 0..60 {
         queued.push(c.submit_case(submit(quick())).await.unwrap().into_inner().id);
     }
-    let e = c.submit_case(submit(quick())).await.unwrap_err();
+    let e = match c.submit_case(submit(quick())).await {
+        Err(e) => e,
+        Ok(accepted) => {
+            let mut states = Vec::new();
+            for id in [&long_job.id, &long_job2.id] {
+                let j = c.get_job(pb::GetJobRequest { id: id.clone() }).await.unwrap().into_inner();
+                states.push(format!("{id}: {:?} {}", state(&j), j.error));
+            }
+            panic!("job {} accepted past the queue limit; long jobs: {states:?}", accepted.into_inner().id);
+        }
+    };
     assert_eq!(e.code(), Code::ResourceExhausted, "{e:?}");
     for id in queued.iter().chain([&long_job.id, &long_job2.id]) {
         c.cancel_job(pb::CancelJobRequest { id: id.clone() }).await.unwrap();
