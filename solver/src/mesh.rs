@@ -502,17 +502,8 @@ impl<const D: usize> GridMesh<D> {
     /// `e < self.element_slots()`.
     #[inline(always)]
     pub(crate) unsafe fn element_unchecked(&self, e: usize) -> ([usize; MAX_NODES], CellKind) {
-        let ns = simplices_per_cell(D);
-        let (c, s) = (e / ns, e % ns);
-        debug_assert!(c < self.kinds.len());
-        // SAFETY: `c < cell_count` as `e < cell_count * ns`; both tables have one entry per cell.
-        let (base, kind) = unsafe { (*self.base_nodes.get_unchecked(c) as usize, *self.kinds.get_unchecked(c)) };
-        let off = &self.offsets[s];
-        let mut out = [0; MAX_NODES];
-        for k in 0..=D {
-            out[k] = base + off[k] as usize;
-        }
-        (out, kind)
+        // SAFETY: the caller's contract.
+        unsafe { (self.element_nodes_unchecked(e), self.element_kind_unchecked(e)) }
     }
 
     /// The nodes of element `e` (first `D+1` used) without bounds checks:
