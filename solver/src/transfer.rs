@@ -818,23 +818,17 @@ pub fn move_points<const D: usize>(
                     flags: &mut flags[b.clone()],
                 };
                 let any_flagged = move_block(inp, block, &mut st);
+                let moved = Moved {
+                    elem: &elem[b.clone()],
+                    weights: &weights[b.clone()],
+                    flags: &flags[b.clone()],
+                    v: &v[b.clone()],
+                    mass: &mass[b.clone()],
+                    density: &density[b],
+                };
                 // SAFETY: the elements in `elem` are elements of `mesh` (kept
                 // by `move_block` from `locate`), which the buffers cover.
-                unsafe {
-                    map_block(
-                        &elem[b.clone()],
-                        &weights[b.clone()],
-                        &flags[b.clone()],
-                        &v[b.clone()],
-                        &mass[b.clone()],
-                        &density[b],
-                        mesh,
-                        node,
-                        esum,
-                        &mut elements,
-                        any_flagged,
-                    )
-                };
+                elements = elements.union(unsafe { map_block(&moved, mesh, node, esum, any_flagged) });
                 lo = hi;
             }
             a.nodes = Span::nodes_of(elements, mesh);
@@ -1056,58 +1050,55 @@ fn flag_non_finite<const D: usize>(
     }
 }
 
+/// What [`map_block`] reads of one block of moved points.
+struct Moved<'a, const D: usize> {
+    elem: &'a [u32],
+    weights: &'a [[f64; MAX_NODES]],
+    flags: &'a [u8],
+    v: &'a [Vector<D>],
+    mass: &'a [f64],
+    density: &'a [f64],
+}
+
 /// Step 1 for one block of moved points: maps every unflagged point at its
-/// location into the scatter buffers. `any_flagged` is false only if no
-/// point of the block is flagged.
+/// location into the scatter buffers, and returns the span of the element
+/// slots it wrote. `any_flagged` is false only if no point of the block is
+/// flagged.
 ///
 /// # Safety
-/// Every element in `elem` of an unflagged point is an element of `mesh`,
+/// Every element in `b.elem` of an unflagged point is an element of `mesh`,
 /// and `node` and `esum` cover the mesh's nodes and element slots.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 unsafe fn map_block<const D: usize>(
-    elem: &[u32],
-    weights: &[[f64; MAX_NODES]],
-    flags: &[u8],
-    v: &[Vector<D>],
-    mass: &[f64],
-    density: &[f64],
+    b: &Moved<'_, D>,
     mesh: &GridMesh<D>,
     node: &mut [NodeSum<D>],
     esum: &mut [ElemSum],
-    elements: &mut Span,
     any_flagged: bool,
-) {
+) -> Span {
     // Two copies of the loop: most blocks have no flagged point.
-    let span = if any_flagged {
+    if any_flagged {
         // SAFETY: the caller's contract.
-        unsafe { map_points::<D, true>(elem, weights, flags, v, mass, density, mesh, node, esum) }
+        unsafe { map_points::<D, true>(b, mesh, node, esum) }
     } else {
         // SAFETY: the caller's contract.
-        unsafe { map_points::<D, false>(elem, weights, flags, v, mass, density, mesh, node, esum) }
-    };
-    *elements = elements.union(span);
+        unsafe { map_points::<D, false>(b, mesh, node, esum) }
+    }
 }
 
-/// The loop of [`map_block`], skipping flagged points if `SKIP`, and the
-/// span of the element slots it wrote (kept in a local, so that it stays in
-/// registers).
+/// The loop of [`map_block`], skipping flagged points if `SKIP`; the span
+/// is kept in a local, so that it stays in registers.
 ///
 /// # Safety
 /// As [`map_block`], and no point is flagged unless `SKIP`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 unsafe fn map_points<const D: usize, const SKIP: bool>(
-    elem: &[u32],
-    weights: &[[f64; MAX_NODES]],
-    flags: &[u8],
-    v: &[Vector<D>],
-    mass: &[f64],
-    density: &[f64],
+    b: &Moved<'_, D>,
     mesh: &GridMesh<D>,
     node: &mut [NodeSum<D>],
     esum: &mut [ElemSum],
 ) -> Span {
+    let Moved { elem, weights, flags, v, mass, density } = *b;
     let n = elem.len();
     assert!(
         weights.len() == n && flags.len() == n && v.len() == n && mass.len() == n && density.len() == n,
