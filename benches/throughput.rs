@@ -117,11 +117,11 @@ struct Row {
 fn run_box<const D: usize>(cells: usize, reps: usize, quick: bool) -> Row {
     let scene = box_scene(D, cells);
     let before = heap_bytes();
-    let mut sim = Simulation::<D>::new(&scene).expect("box simulation");
+    let mut sim = Simulation::<D>::from_scene(&scene).expect("box simulation");
     let points = sim.particles().len();
     // About 0.3 s of work per repetition at 3 M particle-steps/s.
     let steps = if quick { 5 } else { (1e6 / points as f64).clamp(3.0, 200.0) as usize };
-    let step = |sim: &mut Simulation<D>| sim.step(f64::INFINITY).expect("box step");
+    let step = |sim: &mut Simulation<D>| sim.step().expect("box step");
     for _ in 0..2 {
         step(&mut sim);
     }

@@ -8,6 +8,14 @@ pub enum SceneError {
     /// The text is not valid TOML or does not fit the scene's shape.
     #[error("scene: {0}")]
     Parse(String),
+    /// A field holds a value of the wrong shape (type, unknown name).
+    #[error("{field}: {reason}")]
+    Shape {
+        /// Dotted path of the field, e.g. `metrics[0].name`.
+        field: String,
+        /// What is wrong, with what is expected.
+        reason: String,
+    },
     /// A field holds a value outside what the solver accepts.
     #[error("{field} = {value} is not allowed: expected {allowed}")]
     Invalid {
@@ -33,7 +41,7 @@ impl SceneError {
     pub fn field(&self) -> Option<&str> {
         match self {
             SceneError::Parse(_) => None,
-            SceneError::Invalid { field, .. } => Some(field),
+            SceneError::Shape { field, .. } | SceneError::Invalid { field, .. } => Some(field),
             SceneError::Override { key, .. } => Some(key),
         }
     }

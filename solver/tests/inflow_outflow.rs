@@ -130,8 +130,8 @@ fn free_overfall_3d_matches_2d_at_cell_002() {
 #[test]
 fn section_profiles_are_sampled_when_asked() {
     let scene = case("free-overfall", &["mesh.cell=0.03", "time.end=0.6", "metrics=[]"]);
-    let mut sim = Simulation::<2>::new(&scene).unwrap();
-    let r = sim.run(&mut Silent, &AtomicBool::new(false)).unwrap();
+    let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
+    let r = mpflow_solver::run_simulation(&scene, &mut sim, &mut Silent, &AtomicBool::new(false)).unwrap();
     let names: Vec<_> = r.sections.iter().map(|s| (s.name.as_str(), s.t)).collect();
     assert_eq!(names, vec![("A-A", 0.5), ("B-B", 0.5)]);
     let a = &r.sections[0];

@@ -29,8 +29,8 @@ fn column(dimension: usize, cell: f64, stress: &str, end: f64) -> Scene {
 
 /// Runs to the end and returns the simulation for inspection.
 fn run_to_end<const D: usize>(scene: &Scene) -> (Simulation<D>, mpflow_solver::Report) {
-    let mut sim = Simulation::<D>::new(scene).unwrap();
-    let report = sim.run(&mut Silent, &AtomicBool::new(false)).unwrap();
+    let mut sim = Simulation::<D>::from_scene(scene).unwrap();
+    let report = mpflow_solver::run_simulation(scene, &mut sim, &mut Silent, &AtomicBool::new(false)).unwrap();
     (sim, report)
 }
 
@@ -189,7 +189,7 @@ fn dam_break_front_stays_behind_ritter_and_3d_matches_2d() {
 fn courant_two_is_caught_as_unstable() {
     // Released from zero stress, so every mode is excited.
     let scene = column(2, 0.01, "zero", 0.05).with_overrides(&["time.courant=2.0"]).unwrap();
-    let err = Simulation::<2>::new(&scene).unwrap().run(&mut Silent, &AtomicBool::new(false)).unwrap_err();
+    let err = mpflow_solver::run(&scene, &mut Silent, &AtomicBool::new(false)).unwrap_err();
     println!("{err}");
     assert!(matches!(err, SolverError::Unstable { .. }), "{err}");
 }
@@ -197,6 +197,6 @@ fn courant_two_is_caught_as_unstable() {
 #[test]
 fn cancel_flag_stops_the_run() {
     let scene = column(2, 0.01, "hydrostatic", 0.2);
-    let err = Simulation::<2>::new(&scene).unwrap().run(&mut Silent, &AtomicBool::new(true)).unwrap_err();
+    let err = mpflow_solver::run(&scene, &mut Silent, &AtomicBool::new(true)).unwrap_err();
     assert!(matches!(err, SolverError::Cancelled { .. }));
 }

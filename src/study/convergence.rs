@@ -65,7 +65,7 @@ const PAPER: [(f64, f64); 3] = [(0.03, 0.0344), (0.01, 0.0190), (0.005, 0.0188)]
 pub fn run(args: Args) -> anyhow::Result<()> {
     let base = crate::case::load(&args.case, &args.set)?;
     let ppes = if args.ppe.is_empty() {
-        let s = mpflow_solver::seeding::supported_counts(base.dimension);
+        let s = mpflow_solver::core::seeding::supported_counts(base.dimension);
         let mut v = vec![4, 8];
         v.extend(s.iter().rev().take(2).rev());
         v.retain(|p| s.contains(p));

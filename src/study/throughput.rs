@@ -62,25 +62,24 @@ pub fn box_scene(dimension: usize, cells: usize) -> anyhow::Result<Scene> {
 fn measure<const D: usize>(scene: &Scene, threads: usize, work: f64, reps: usize) -> anyhow::Result<Row> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     pool.install(|| {
-        let mut sim = Simulation::<D>::new(scene)?;
+        let mut sim = Simulation::<D>::from_scene(scene)?;
         let n = sim.particles().len();
         let steps = ((work / n as f64).round() as u64).max(3);
-        let far = f64::INFINITY;
         for _ in 0..2 {
-            sim.step(far)?;
+            sim.step()?;
         }
         let mut rates = Vec::new();
         for _ in 0..reps {
             let t = Instant::now();
             for _ in 0..steps {
-                sim.step(far)?;
+                sim.step()?;
             }
             rates.push((n as f64 * steps as f64) / t.elapsed().as_secs_f64());
         }
         rates.sort_by(f64::total_cmp);
         sim.time_stages(true);
         for _ in 0..steps {
-            sim.step(far)?;
+            sim.step()?;
         }
         let st = sim.stage_times().expect("timing on");
         let stages = Stage::ALL.iter().map(|s| (s.name().to_string(), st.share(*s))).collect();

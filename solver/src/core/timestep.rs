@@ -1,4 +1,4 @@
-//! The explicit time step (SOLVER.md §3).
+//! The explicit time step (docs/METHOD.md, "Time step").
 //!
 //! * Acoustic (CFL) bound: `Δt = α l_e / (c + |v|max)`, with `l_e` the shortest
 //!   element edge (the paper's "minimum length of the element"; the cell size h
@@ -7,7 +7,7 @@
 //!   released from rest (2D and 3D, smoothing on and off): α = 0.98 and 1.2
 //!   stay stable, α = 2 blows up within a few dozen steps.
 //! * Viscous bound: `Δt = α ρ0 l_e² / (2 D η)`, with η the largest modal
-//!   viscosity (see [`crate::constitutive::Water::max_modal_viscosity`]). On the
+//!   viscosity (see [`crate::core::water::Water::max_modal_viscosity`]). On the
 //!   Kuhn grid the P1 Laplacian is the (2D+1)-point stencil whose largest
 //!   eigenvalue is 4D/h²; forward Euler diffusion is stable below
 //!   2/(ν λmax), which is this bound at α = 1.
@@ -16,7 +16,7 @@
 //! maximum speed. The scene may lower α; values above 1 are accepted so that
 //! instability can be studied, and the monitor catches what follows.
 
-use crate::constitutive::Water;
+use crate::core::water::Water;
 
 /// Which bound set the step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -71,11 +71,10 @@ impl TimeStepper {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::MaterialSpec;
 
     #[test]
     fn acoustic_bound_for_paper_water() {
-        let w = Water::new(&MaterialSpec::default());
+        let w = Water::new(1000.0, 2.0e7, 1.0e-3, 0.0);
         let h = 0.01;
         let ts = TimeStepper::new(&w, 2, h, 0.98, None);
         let (dt, lim) = ts.dt(0.0);
@@ -86,7 +85,7 @@ mod tests {
 
     #[test]
     fn viscous_bound_takes_over_for_thick_fluid() {
-        let w = Water::new(&MaterialSpec { viscosity: 100.0, ..MaterialSpec::default() });
+        let w = Water::new(1000.0, 2.0e7, 100.0, 0.0);
         let h = 0.001;
         let ts = TimeStepper::new(&w, 2, h, 0.98, None);
         assert_eq!(ts.dt(0.0).1, StepLimit::Viscous);

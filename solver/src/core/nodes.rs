@@ -1,5 +1,5 @@
-//! The nodal solves of a step (steps 2, 3 and 5 on the nodes): velocity from
-//! momentum, acceleration from force, with the wall and inflow conditions.
+//! The nodal solves of a step: velocity from momentum, acceleration from
+//! force, with the wall and inflow conditions.
 //!
 //! Each is independent per node. The velocity is computed inside the passes
 //! that sum a node's momentum ([`node_velocity`]); the acceleration is a
@@ -8,15 +8,15 @@
 
 use rayon::prelude::*;
 
-use crate::boundary::{NodeConditions, NO_INFLOW};
-use crate::mesh::Vector;
-use crate::transfer::{Accum, Grid, PAR_MIN};
+use crate::core::boundary::{NodeConditions, NO_INFLOW};
+use crate::core::fields::{Accum, Grid, PAR_MIN};
+use crate::core::mesh::Vector;
 
 /// The velocity of node `n` with mass `m` and momentum `p`: `p / m` (zero
 /// without mass), walls applied, an inflow node given its inflow's velocity
 /// `inflow_v(i)`. The passes that sum a node's mass and momentum call it
-/// on the way ([`crate::transfer::reduce_mapping`],
-/// [`crate::transfer::remap_momentum`]).
+/// on the way ([`crate::core::mapping::reduce_mapping`],
+/// [`crate::core::remap::remap_momentum`]).
 #[inline]
 pub fn node_velocity<const D: usize>(
     nodes: &NodeConditions,

@@ -2,11 +2,11 @@
 //!
 //! A point carries a fixed mass, its position, velocity and density; its
 //! volume is `m / ρ` and its pressure follows from the density through the
-//! equation of state (see [`crate::constitutive`]), so nothing else needs
+//! equation of state (see [`crate::core::water`]), so nothing else needs
 //! storing. The deviatoric (viscous) stress of a Newtonian fluid depends only
 //! on the current strain rate and is evaluated per element each step.
 
-use crate::mesh::{GridMesh, Vector};
+use crate::core::mesh::{GridMesh, Vector};
 
 /// All material points of a run.
 #[derive(Debug, Clone, Default)]
@@ -59,30 +59,6 @@ impl<const D: usize> Particles<D> {
     /// Total mass.
     pub fn total_mass(&self) -> f64 {
         self.mass.iter().sum()
-    }
-
-    /// Keeps the points whose flag is zero, in order; returns the mass removed.
-    pub fn retain_unflagged(&mut self, flags: &[u8]) -> f64 {
-        let mut removed = 0.0;
-        let mut w = 0;
-        for r in 0..self.len() {
-            if flags[r] != 0 {
-                removed += self.mass[r];
-                continue;
-            }
-            if w != r {
-                self.x[w] = self.x[r];
-                self.v[w] = self.v[r];
-                self.mass[w] = self.mass[r];
-                self.density[w] = self.density[r];
-            }
-            w += 1;
-        }
-        self.x.truncate(w);
-        self.v.truncate(w);
-        self.mass.truncate(w);
-        self.density.truncate(w);
-        removed
     }
 
     /// Removes the points at `indices` (ascending, distinct) by moving the last
@@ -161,7 +137,7 @@ impl<const D: usize> SortScratch<D> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::CellKind;
+    use crate::core::mesh::CellKind;
 
     #[test]
     fn sort_keeps_every_point_and_orders_cells() {
@@ -199,16 +175,5 @@ mod tests {
         left.sort_by(f64::total_cmp);
         assert_eq!(left, vec![0.0, 2.0, 4.0]);
         assert!(p.x.iter().zip(&p.mass).all(|(x, &m)| m == x[0] + 1.0), "fields travel together");
-    }
-
-    #[test]
-    fn retain_counts_removed_mass() {
-        let mut p = Particles::<2>::with_capacity(4);
-        for i in 0..4 {
-            p.push(Vector::<2>::zeros(), Vector::<2>::zeros(), i as f64 + 1.0, 1000.0);
-        }
-        let removed = p.retain_unflagged(&[0, 1, 0, 1]);
-        assert_eq!(removed, 6.0);
-        assert_eq!(p.mass, vec![1.0, 3.0]);
     }
 }

@@ -1,4 +1,5 @@
-//! Volumetric strain increment per element and its smoothing (step 6).
+//! The strain stage: the volumetric strain increment of each element, its
+//! smoothing, and the per-element part of the density update.
 //!
 //! Linear simplices in nearly incompressible flow lock and show a checkerboard
 //! of element pressures; points crossing element borders add noise. Strain
@@ -11,8 +12,9 @@
 
 use rayon::prelude::*;
 
-use crate::mesh::{simplices_per_cell, GridMesh, Vector};
-use crate::transfer::{zero_outside, Elements, Span, PAR_MIN};
+use crate::core::fields::{zero_outside, Elements, Span, PAR_MIN};
+use crate::core::mesh::{simplices_per_cell, GridMesh, Vector};
+use crate::core::water::Water;
 
 /// Node-sized scratch for the smoothing average: the node means, and one
 /// scatter buffer per thread (zero outside its span).
@@ -136,6 +138,7 @@ pub fn strain_increments<const D: usize>(
             if f {
                 // SAFETY: `lo + i` is an active element slot and `mean` covers every node (asserted above).
                 let (nodes, _) = unsafe { mesh.element_unchecked(lo + i) };
+                // SAFETY: the nodes of an element of `mesh`, which `mean` covers (asserted above).
                 let m = |j: usize| unsafe { *mean.get_unchecked(nodes[j]) };
                 let mut acc = m(0);
                 for j in 1..=D {
@@ -182,10 +185,32 @@ fn node_means(scratch: &mut SmoothingScratch) {
     });
 }
 
+/// The per-element part of the density update, computed once per element
+/// instead of once per point: the factor `1 / (1 + Δε_vol)` and, with
+/// pressure smoothing, the new density the points of a filled element share
+/// (the element's mean density, compressed, clamped at cavitation).
+pub fn element_densities(water: &Water, smooth_pressure: bool, elems: &mut Elements) {
+    let r = elems.active.range();
+    let (strain, mass, volume, filled) =
+        (&elems.strain[r.clone()], &elems.mass[r.clone()], &elems.volume[r.clone()], &elems.filled[r.clone()]);
+    let sums = strain.par_iter().zip(filled).zip(mass).zip(volume);
+    elems.compression[r.clone()]
+        .par_iter_mut()
+        .zip(elems.smoothed_density[r].par_iter_mut())
+        .zip(sums)
+        .with_min_len(PAR_MIN)
+        .for_each(|((f, rho), (((&s, &filled), &m), &v))| {
+            *f = 1.0 / (1.0 + s);
+            if smooth_pressure && filled {
+                *rho = water.compress(m / v, *f);
+            }
+        });
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::CellKind;
+    use crate::core::mesh::CellKind;
 
     /// The structured divergence and the smoothing agree with the gradient
     /// vectors and a plain per-node average, for every simplex type.

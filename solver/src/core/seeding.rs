@@ -1,4 +1,6 @@
-//! Where material points start inside an element.
+//! Where material points start: the pattern inside an element, the points of
+//! a cell or of a box, and the stress they start with. Water bodies at
+//! t = 0 and inflow batches are both seeded here.
 //!
 //! Each point of an element carries the same volume, `V_e / PPE`; only the
 //! positions differ between patterns. Positions are given in barycentric
@@ -20,6 +22,103 @@
 //! | tetrahedron | 8 | centroids of the 8 midpoint sub-tetrahedra |
 //! | tetrahedron | 10 | 4 near the vertices (5/8, 1/8, 1/8, 1/8) and 6 near the edge midpoints (0.35, 0.35, 0.15, 0.15) |
 //! | tetrahedron | 20 | two 4-point orbits (0.7, 0.1³), (0.1, 0.3³) and a 12-point orbit (0.4, 0.4, 0.15, 0.05) |
+
+use serde::{Deserialize, Serialize};
+
+use crate::core::mesh::{simplices_per_cell, CellKind, GridMesh, Vector, MAX_NODES};
+use crate::core::water::Water;
+
+/// Initial stress of created water.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitialStress {
+    /// p = ρ0 |g| (surface − y) below the stated surface.
+    Hydrostatic,
+    /// p = 0: the water is released and must find its equilibrium.
+    Zero,
+}
+
+impl InitialStress {
+    /// Density of water created at height `y` under a free surface at `surface`.
+    #[inline]
+    pub fn density(self, water: &Water, g: f64, surface: f64, y: f64) -> f64 {
+        let p = match self {
+            InitialStress::Hydrostatic => (water.rho0 * g * (surface - y)).max(0.0),
+            InitialStress::Zero => 0.0,
+        };
+        water.density_for(p)
+    }
+}
+
+/// The domain cells that the box `[lo, hi]` overlaps by more than a
+/// sliver, each with the overlapped part: `(cell, lower, upper corner)`.
+pub fn covered_cells<'a, const D: usize>(
+    mesh: &'a GridMesh<D>,
+    lo: &'a Vector<D>,
+    hi: &'a Vector<D>,
+) -> impl Iterator<Item = (usize, Vector<D>, Vector<D>)> + 'a {
+    (0..mesh.cell_count()).filter(|&c| mesh.kind(c) == CellKind::Domain).filter_map(move |c| {
+        let cmin = mesh.cell_min(c);
+        let cmax = cmin.add_scalar(mesh.h);
+        let sub_lo = cmin.sup(lo);
+        let sub_hi = cmax.inf(hi);
+        if (0..D).any(|d| sub_hi[d] - sub_lo[d] <= 1e-12 * mesh.h) {
+            None
+        } else {
+            Some((c, sub_lo, sub_hi))
+        }
+    })
+}
+
+/// Seeds the domain cells that the box `[lo, hi]` overlaps, each over the
+/// overlapped part only ([`seed_cell`]); returns the number of points.
+/// Calls `f(position, volume)` per point.
+pub fn seed_box<const D: usize>(
+    mesh: &GridMesh<D>,
+    lo: &Vector<D>,
+    hi: &Vector<D>,
+    ppe: usize,
+    mut f: impl FnMut(Vector<D>, f64),
+) -> usize {
+    let mut n = 0;
+    for (_, sub_lo, sub_hi) in covered_cells(mesh, lo, hi) {
+        seed_cell(mesh, &sub_lo, &sub_hi, ppe, |x, vol| {
+            n += 1;
+            f(x, vol)
+        });
+    }
+    n
+}
+
+/// Seeds one cell's points over the part `[lo, hi]` of it (lo and hi inside
+/// one cell): the element pattern in each of the cell's simplices, mapped
+/// affinely from the cell onto the part. Calls `f(position, volume)` per point.
+pub fn seed_cell<const D: usize>(
+    mesh: &GridMesh<D>,
+    lo: &Vector<D>,
+    hi: &Vector<D>,
+    ppe: usize,
+    mut f: impl FnMut(Vector<D>, f64),
+) {
+    let pattern = pattern(D, ppe);
+    let ns = simplices_per_cell(D);
+    let size = hi - lo;
+    let vol = size.iter().product::<f64>() / (ns * ppe) as f64;
+    if vol <= 0.0 {
+        return;
+    }
+    for s in 0..ns {
+        let verts: [Vector<D>; MAX_NODES] = mesh.local_vertices(s);
+        for b in &pattern {
+            let mut xi = Vector::<D>::zeros();
+            for k in 0..=D {
+                xi += verts[k] * b[k];
+            }
+            let x = lo + xi.component_mul(&size);
+            f(x, vol);
+        }
+    }
+}
 
 /// PPE values the seeding supports in `d` dimensions.
 pub fn supported_counts(d: usize) -> Vec<usize> {
@@ -183,6 +282,26 @@ fn tet_eight() -> Vec<Vec<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seeded_cell_volume_is_exact() {
+        let mut m = GridMesh::<2>::new(1.0, [0, 0], [3, 3]);
+        m.set_kind(4, CellKind::Domain);
+        let lo = m.cell_min(4);
+        let hi = lo + Vector::<2>::new(1.0, 0.4);
+        let mut vol = 0.0;
+        let mut n = 0;
+        seed_cell(&m, &lo, &hi, 6, |x, v| {
+            assert!(x[1] > lo[1] && x[1] < hi[1]);
+            vol += v;
+            n += 1;
+        });
+        assert_eq!(n, 12);
+        assert!((vol - 0.4).abs() < 1e-12);
+        // A box over the whole grid seeds the one domain cell only.
+        let count = seed_box(&m, &Vector::<2>::new(-1.0, -1.0), &Vector::<2>::new(4.0, 4.0), 6, |_, _| {});
+        assert_eq!(count, 12);
+    }
 
     #[test]
     fn patterns_are_inside_and_distinct() {

@@ -1,15 +1,156 @@
-//! From the scene's boxes to a mesh: the grid, the domain cells and the
-//! inflow and outflow layers attached outside the domain.
+//! From domain boxes and openings to a mesh: the grid, the domain cells and
+//! the inflow and outflow layers attached outside the domain.
 //!
 //! The grid is anchored at the coordinate origin: grid lines sit at `k · cell`.
 //! Box bounds are snapped to the nearest grid line (a bound that moves is
 //! listed in [`Geometry::snapped`], so the report can say so). Openings may
 //! end anywhere: a layer cell only partly covered by the opening is seeded
 //! over the covered part only, so the inflow discharge is exact.
+//!
+//! The inputs are in run coordinates ([`GeometryInput`]); naming the scene
+//! fields of an error is the caller's business ([`GeometryError`] says which
+//! box or opening).
 
-use crate::error::SceneError;
-use crate::mesh::{CellKind, GridMesh, Vector};
-use crate::scene::{Face, Scene};
+use serde::{Deserialize, Serialize};
+
+use crate::core::mesh::{CellKind, GridMesh, Vector};
+
+/// A face of the domain's bounding directions: x−, x+, y−, y+, z−, z+.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Face {
+    /// x− face.
+    Left,
+    /// x+ face.
+    Right,
+    /// y− face.
+    Bottom,
+    /// y+ face.
+    Top,
+    /// z− face (3D only).
+    Back,
+    /// z+ face (3D only).
+    Front,
+}
+
+impl Face {
+    /// Axis normal to the face.
+    pub fn axis(self) -> usize {
+        match self {
+            Face::Left | Face::Right => 0,
+            Face::Bottom | Face::Top => 1,
+            Face::Back | Face::Front => 2,
+        }
+    }
+    /// +1 if the outward normal points along +axis, −1 otherwise.
+    pub fn sign(self) -> f64 {
+        match self {
+            Face::Right | Face::Top | Face::Front => 1.0,
+            _ => -1.0,
+        }
+    }
+}
+
+/// A box of the domain, in run coordinates.
+#[derive(Debug, Clone)]
+pub struct DomainBox<const D: usize> {
+    /// Lower corner (m).
+    pub lo: Vector<D>,
+    /// Upper corner (m).
+    pub hi: Vector<D>,
+    /// Axes the scene stated (a 2D box run in 3D states two): only their
+    /// bounds are listed as snapped.
+    pub stated_axes: usize,
+}
+
+/// An inflow or outflow opening on a boundary face, in run coordinates.
+#[derive(Debug, Clone)]
+pub struct Opening<const D: usize> {
+    /// Face the opening lies on.
+    pub face: Face,
+    /// Lower corner (m); its normal component locates the face.
+    pub lo: Vector<D>,
+    /// Upper corner (m).
+    pub hi: Vector<D>,
+}
+
+/// Everything the mesh is built from.
+#[derive(Debug, Clone)]
+pub struct GeometryInput<const D: usize> {
+    /// Cell edge (m).
+    pub cell: f64,
+    /// The domain: the union of these boxes.
+    pub boxes: Vec<DomainBox<D>>,
+    /// Inflow openings, in scene order.
+    pub inflows: Vec<Opening<D>>,
+    /// Outflow openings, in scene order.
+    pub outflows: Vec<Opening<D>>,
+}
+
+/// Which kind of opening an error is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OpeningKind {
+    /// An inflow.
+    Inflow,
+    /// An outflow.
+    Outflow,
+}
+
+/// A geometry that cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GeometryError {
+    /// A box is thinner than one cell along `axis` once snapped to the grid.
+    #[error("box {index}: max[{axis}] = {value} is less than one cell ({cell} m) above min[{axis}] after snapping")]
+    ThinBox {
+        /// Box index.
+        index: usize,
+        /// Axis.
+        axis: usize,
+        /// The upper bound as given (m).
+        value: f64,
+        /// Cell edge (m).
+        cell: f64,
+    },
+    /// An opening overlaps another inflow or outflow.
+    #[error("{kind:?} {index} overlaps another opening")]
+    Overlap {
+        /// Inflow or outflow.
+        kind: OpeningKind,
+        /// Opening index.
+        index: usize,
+        /// Its lower corner.
+        lo: Vec<f64>,
+    },
+    /// An opening does not lie on a boundary face of the domain.
+    #[error("{kind:?} {index} is not on a {face:?} boundary face (the face coordinate snaps to {snapped} m)")]
+    OffBoundary {
+        /// Inflow or outflow.
+        kind: OpeningKind,
+        /// Opening index.
+        index: usize,
+        /// Its lower corner.
+        lo: Vec<f64>,
+        /// The face it names.
+        face: Face,
+        /// Where the face coordinate snaps to (m).
+        snapped: f64,
+    },
+}
+
+/// A box bound moved onto the grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snap {
+    /// Box index.
+    pub index: usize,
+    /// True for the upper bound, false for the lower.
+    pub upper: bool,
+    /// Axis.
+    pub axis: usize,
+    /// The bound as given (m).
+    pub given: f64,
+    /// The grid line used (m).
+    pub used: f64,
+}
 
 /// A layer cell and the part of it the opening covers.
 #[derive(Debug, Clone)]
@@ -46,49 +187,32 @@ pub struct Geometry<const D: usize> {
     pub inflows: Vec<Layer<D>>,
     /// Layers of the scene's outflows, in order.
     pub outflows: Vec<Layer<D>>,
-    /// Box bounds that were moved to the grid: (field, given, used).
-    pub snapped: Vec<(String, f64, f64)>,
-    /// Extent of the run in z for a 2D scene run in 3D (else the scene's own z).
-    pub thickness: f64,
-}
-
-/// Converts a scene vector to run dimension, padding a missing z with `z`.
-pub fn to_vector<const D: usize>(v: &[f64], z: f64) -> Vector<D> {
-    Vector::<D>::from_fn(|d, _| if d < v.len() { v[d] } else { z })
-}
-
-/// A scene box in run coordinates (a 2D box in 3D spans `0..thickness` in z).
-pub fn to_box<const D: usize>(min: &[f64], max: &[f64], thickness: f64) -> (Vector<D>, Vector<D>) {
-    (to_vector::<D>(min, 0.0), to_vector::<D>(max, thickness))
+    /// Box bounds that were moved to the grid.
+    pub snapped: Vec<Snap>,
 }
 
 impl<const D: usize> Geometry<D> {
     /// Builds the grid and marks the domain and the layers.
-    pub fn build(scene: &Scene) -> Result<Self, SceneError> {
-        let h = scene.mesh.cell;
-        let thickness = scene.thickness();
+    pub fn build(input: &GeometryInput<D>) -> Result<Self, GeometryError> {
+        let h = input.cell;
         let mut snapped = Vec::new();
         let snap = |x: f64| (x / h).round() as i64;
         let mut boxes: Vec<([i64; D], [i64; D])> = Vec::new();
-        for (i, b) in scene.mesh.boxes.iter().enumerate() {
-            let (lo, hi) = to_box::<D>(&b.min, &b.max, thickness);
+        for (i, b) in input.boxes.iter().enumerate() {
+            let (lo, hi) = (b.lo, b.hi);
             let mut il = [0; D];
             let mut ih = [0; D];
             for d in 0..D {
                 il[d] = snap(lo[d]);
                 ih[d] = snap(hi[d]);
-                for (name, given, idx) in [("min", lo[d], il[d]), ("max", hi[d], ih[d])] {
+                for (upper, given, idx) in [(false, lo[d], il[d]), (true, hi[d], ih[d])] {
                     let used = idx as f64 * h;
-                    if (used - given).abs() > 1e-9 * h.max(given.abs()) && d < b.min.len() {
-                        snapped.push((format!("mesh.boxes[{i}].{name}[{d}]"), given, used));
+                    if (used - given).abs() > 1e-9 * h.max(given.abs()) && d < b.stated_axes {
+                        snapped.push(Snap { index: i, upper, axis: d, given, used });
                     }
                 }
                 if ih[d] <= il[d] {
-                    return Err(SceneError::Invalid {
-                        field: format!("mesh.boxes[{i}].max[{d}]"),
-                        value: hi[d].to_string(),
-                        allowed: format!("at least one cell ({h} m) above min[{d}] after snapping to the grid"),
-                    });
+                    return Err(GeometryError::ThinBox { index: i, axis: d, value: hi[d], cell: h });
                 }
             }
             boxes.push((il, ih));
@@ -115,20 +239,15 @@ impl<const D: usize> Geometry<D> {
             });
         }
         let mut inflows = Vec::new();
-        for (i, spec) in scene.inflow.iter().enumerate() {
-            let (lo, hi) = to_box::<D>(&spec.min, &spec.max, thickness);
-            let layer = mark_layer(&mut mesh, &format!("inflow[{i}]"), spec.face, lo, hi, CellKind::Inflow(i as u16))?;
-            inflows.push(layer);
+        for (i, o) in input.inflows.iter().enumerate() {
+            inflows.push(mark_layer(&mut mesh, (OpeningKind::Inflow, i), o, CellKind::Inflow(i as u16))?);
         }
         let mut outflows = Vec::new();
-        for (i, spec) in scene.outflow.iter().enumerate() {
-            let (lo, hi) = to_box::<D>(&spec.min, &spec.max, thickness);
-            let layer =
-                mark_layer(&mut mesh, &format!("outflow[{i}]"), spec.face, lo, hi, CellKind::Outflow(i as u16))?;
-            outflows.push(layer);
+        for (i, o) in input.outflows.iter().enumerate() {
+            outflows.push(mark_layer(&mut mesh, (OpeningKind::Outflow, i), o, CellKind::Outflow(i as u16))?);
         }
         fill_outflow_corners(&mut mesh);
-        Ok(Geometry { mesh, inflows, outflows, snapped, thickness })
+        Ok(Geometry { mesh, inflows, outflows, snapped })
     }
 }
 
@@ -165,12 +284,11 @@ pub fn for_each_cell<const D: usize>(lo: &[i64; D], hi: &[i64; D], mut f: impl F
 
 fn mark_layer<const D: usize>(
     mesh: &mut GridMesh<D>,
-    field: &str,
-    face: Face,
-    lo: Vector<D>,
-    hi: Vector<D>,
+    (kind_of, index): (OpeningKind, usize),
+    opening: &Opening<D>,
     kind: CellKind,
-) -> Result<Layer<D>, SceneError> {
+) -> Result<Layer<D>, GeometryError> {
+    let (face, lo, hi) = (opening.face, opening.lo, opening.hi);
     let h = mesh.h;
     let a = face.axis();
     let gmin = mesh.origin_index;
@@ -219,22 +337,15 @@ fn mark_layer<const D: usize>(
         layer.inner.push(ci);
     });
     if clash.is_some() {
-        return Err(SceneError::Invalid {
-            field: format!("{field}.min"),
-            value: format!("{:?}", lo.as_slice()),
-            allowed: "an opening that does not overlap another inflow or outflow".into(),
-        });
+        return Err(GeometryError::Overlap { kind: kind_of, index, lo: lo.as_slice().to_vec() });
     }
     if layer.cells.is_empty() {
-        return Err(SceneError::Invalid {
-            field: format!("{field}.min"),
-            value: format!("{:?}", lo.as_slice()),
-            allowed: format!(
-                "an opening on a {:?} boundary face of the domain (the face coordinate snaps to {} m)",
-                face,
-                i_face as f64 * h
-            )
-            .to_lowercase(),
+        return Err(GeometryError::OffBoundary {
+            kind: kind_of,
+            index,
+            lo: lo.as_slice().to_vec(),
+            face,
+            snapped: i_face as f64 * h,
         });
     }
     Ok(layer)
@@ -276,30 +387,22 @@ fn fill_outflow_corners<const D: usize>(mesh: &mut GridMesh<D>) {
 mod tests {
     use super::*;
 
-    fn overfall(cell: f64) -> Scene {
-        Scene::from_toml_str(&format!(
-            r#"
-            [mesh]
-            cell = {cell}
-            boxes = [{{ min = [0.0, 0.0], max = [0.6, 0.21] }}, {{ min = [0.6, -0.07], max = [0.75, 0.21] }}]
-            [time]
-            end = 1.0
-            [[inflow]]
-            face = "left"
-            min = [0.0, 0.0]
-            max = [0.0, 0.15]
-            velocity = 1.213
-            [[outflow]]
-            face = "right"
-            min = [0.75, -0.07]
-            max = [0.75, 0.21]
-            [[outflow]]
-            face = "bottom"
-            min = [0.6, -0.07]
-            max = [0.75, -0.07]
-            "#
-        ))
-        .unwrap()
+    /// The paper's free overfall: a channel and a drop block, inflow on the
+    /// left, outflows on the right and bottom of the block.
+    fn overfall<const D: usize>(cell: f64) -> GeometryInput<D> {
+        let v = |x: f64, y: f64, z: f64| Vector::<D>::from_fn(|d, _| [x, y, z][d]);
+        let t = cell;
+        let b = |lo: Vector<D>, hi: Vector<D>| DomainBox { lo, hi, stated_axes: 2 };
+        let o = |face, lo, hi| Opening { face, lo, hi };
+        GeometryInput {
+            cell,
+            boxes: vec![b(v(0.0, 0.0, 0.0), v(0.6, 0.21, t)), b(v(0.6, -0.07, 0.0), v(0.75, 0.21, t))],
+            inflows: vec![o(Face::Left, v(0.0, 0.0, 0.0), v(0.0, 0.15, t))],
+            outflows: vec![
+                o(Face::Right, v(0.75, -0.07, 0.0), v(0.75, 0.21, t)),
+                o(Face::Bottom, v(0.6, -0.07, 0.0), v(0.75, -0.07, t)),
+            ],
+        }
     }
 
     #[test]
@@ -319,7 +422,7 @@ mod tests {
         assert_eq!(g.mesh.kind(foot), CellKind::Absent);
         // Cell 0.02 does not fit 0.75 and −0.07: those bounds snap and are listed.
         let g = Geometry::<2>::build(&overfall(0.02)).unwrap();
-        assert!(g.snapped.iter().any(|(f, _, _)| f == "mesh.boxes[1].max[0]"));
+        assert!(g.snapped.iter().any(|s| s.index == 1 && s.upper && s.axis == 0));
         // The inflow opening ends mid-cell: the top layer cell is covered to 0.15 only.
         let top = g.inflows[0].cells.iter().map(|c| c.hi[1]).fold(0.0, f64::max);
         assert!((top - 0.15).abs() < 1e-12);
@@ -335,10 +438,10 @@ mod tests {
 
     #[test]
     fn opening_off_the_boundary_is_refused() {
-        let mut s = overfall(0.01);
-        s.inflow[0].min[0] = 0.3;
-        s.inflow[0].max[0] = 0.3;
-        let e = Geometry::<2>::build(&s).unwrap_err();
-        assert_eq!(e.field(), Some("inflow[0].min"));
+        let mut input = overfall::<2>(0.01);
+        input.inflows[0].lo[0] = 0.3;
+        input.inflows[0].hi[0] = 0.3;
+        let e = Geometry::<2>::build(&input).unwrap_err();
+        assert!(matches!(e, GeometryError::OffBoundary { kind: OpeningKind::Inflow, index: 0, .. }), "{e:?}");
     }
 }

@@ -6,53 +6,55 @@
 
 use std::time::Instant;
 
-/// The stages of [`crate::Simulation::step`] as the timing splits them.
+/// The stages of [`crate::core::Simulation::step`], in the order it runs
+/// them (docs/METHOD.md numbers the same steps).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
-    /// Step 1: the sums of the per-thread mapping buffers (the points were
-    /// mapped by the previous step's position pass) with the nodal
-    /// velocities, and the element classification.
+    /// The sums of the per-thread mapping buffers (the previous step's point
+    /// pass mapped the points), the nodal velocities, the element
+    /// classification.
     Mapping,
-    /// Nodal accelerations with wall and inflow conditions, outflow
-    /// tractions (steps 2–3 on the nodes).
-    Boundaries,
-    /// Step 2: internal force with mixed integration.
+    /// Internal force with mixed integration.
     InternalForce,
-    /// Steps 4–5 on the nodes: the remapped momentum and the nodal velocities
-    /// from it (the point velocities are updated in the position pass).
-    VelocityUpdate,
-    /// Step 6: volumetric strain increments and their smoothing.
-    Smoothing,
-    /// Steps 4 and 7 on the points: velocities, positions, density,
-    /// free-surface and cavitation rules, and the mapping of the moved points
-    /// for the next step.
-    PositionUpdate,
-    /// Step 8 and the rest: monitor, point removal and creation, sorting.
-    Other,
+    /// Outflow tractions and the nodal accelerations with the wall and
+    /// inflow conditions.
+    NodalAcceleration,
+    /// The updated momentum from the points' consistent mass matrix, and the
+    /// nodal velocities from it.
+    MomentumRemap,
+    /// Volumetric strain increments, their smoothing, the element densities.
+    Strain,
+    /// The one pass over the points: velocities, positions, densities with
+    /// the free-surface and cavitation rules, corner projections, and the
+    /// mapping of the moved points for the next step.
+    PointPass,
+    /// The stability monitor, points removed at outflows, inflow batches,
+    /// sorting.
+    Bookkeeping,
 }
 
 impl Stage {
     /// Every stage, in step order.
     pub const ALL: [Stage; 7] = [
         Stage::Mapping,
-        Stage::Boundaries,
         Stage::InternalForce,
-        Stage::VelocityUpdate,
-        Stage::Smoothing,
-        Stage::PositionUpdate,
-        Stage::Other,
+        Stage::NodalAcceleration,
+        Stage::MomentumRemap,
+        Stage::Strain,
+        Stage::PointPass,
+        Stage::Bookkeeping,
     ];
 
     /// Short name for tables.
     pub fn name(self) -> &'static str {
         match self {
             Stage::Mapping => "mapping",
-            Stage::Boundaries => "boundaries",
             Stage::InternalForce => "internal_force",
-            Stage::VelocityUpdate => "velocity_update",
-            Stage::Smoothing => "smoothing",
-            Stage::PositionUpdate => "position_update",
-            Stage::Other => "other",
+            Stage::NodalAcceleration => "nodal_acceleration",
+            Stage::MomentumRemap => "momentum_remap",
+            Stage::Strain => "strain",
+            Stage::PointPass => "point_pass",
+            Stage::Bookkeeping => "bookkeeping",
         }
     }
 }

@@ -1,4 +1,4 @@
-//! Internal force with mixed integration (step 2).
+//! The internal force stage, with mixed integration.
 //!
 //! On a linear simplex the shape gradients are constant, so integrating
 //! `Bᵀ σ` at the element's Gauss point or at its material points differs only
@@ -21,9 +21,9 @@
 use nalgebra::SMatrix;
 use rayon::prelude::*;
 
-use crate::constitutive::Water;
-use crate::mesh::{simplices_per_cell, GridMesh, Vector, MAX_NODES};
-use crate::transfer::{Accum, Elements, Span, PAR_MIN};
+use crate::core::fields::{zero_outside, Accum, Elements, Span, PAR_MIN};
+use crate::core::mesh::{simplices_per_cell, GridMesh, Vector, MAX_NODES};
+use crate::core::water::{viscous_stress, Water};
 
 /// How each element is integrated this step.
 #[derive(Debug, Clone, Copy)]
@@ -73,7 +73,7 @@ pub fn classify<const D: usize>(
     let r = elems.active.range();
     let lo = r.start;
     let (before, now) = (elems.classified, elems.active);
-    crate::transfer::zero_outside(&mut elems.filled, before, now, false);
+    zero_outside(&mut elems.filled, before, now, false);
     elems.classified = now;
     let volume = &elems.volume;
     elems.filled[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, f)| {
@@ -94,7 +94,7 @@ pub fn classify<const D: usize>(
 /// The active element slots ([`Elements::active`]) are split into one
 /// contiguous block per buffer; each block scatters into its own buffer,
 /// which records the nodes it touched. The nodal acceleration pass sums the
-/// buffers ([`crate::grid::nodal_accelerations`]).
+/// buffers ([`crate::core::nodes::nodal_accelerations`]).
 pub fn internal_force<const D: usize>(
     mesh: &GridMesh<D>,
     water: &Water,
@@ -110,16 +110,21 @@ pub fn internal_force<const D: usize>(
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.mass.len() >= ne && elems.filled.len() >= ne);
     assert!(active.end <= ne);
-    let c = ForceConstants::new(mesh, water, rule);
+    let c = ForceConstants::new(mesh, rule);
     acc.par_iter_mut().enumerate().for_each(|(t, a)| {
         a.force[a.force_nodes.range()].fill(Vector::<D>::zeros());
         assert!(a.force.len() >= nn);
         let block = (lo + t * size).min(lo + n)..(lo + (t + 1) * size).min(lo + n);
         // The inviscid loop computes no velocity gradient; the branch is taken once here.
-        if water.mu > 0.0 {
-            force_block::<D, true>(mesh, water, &c, elems, block.clone(), velocity, &mut a.force);
-        } else {
-            force_block::<D, false>(mesh, water, &c, elems, block.clone(), velocity, &mut a.force);
+        // SAFETY: `block` lies in the active slots, which are element slots
+        // of `mesh` (asserted above); `velocity` and `a.force` cover its
+        // nodes, and the element sums its slots (asserted above).
+        unsafe {
+            if water.mu > 0.0 {
+                force_block::<D, true>(mesh, water, &c, elems, block.clone(), velocity, &mut a.force);
+            } else {
+                force_block::<D, false>(mesh, water, &c, elems, block.clone(), velocity, &mut a.force);
+            }
         }
         a.force_nodes = Span::nodes_of(occupied(&elems.volume, block), mesh);
     });
@@ -139,13 +144,9 @@ fn occupied(volume: &[f64], block: std::ops::Range<usize>) -> Span {
     }
 }
 
-/// What the element force needs of the mesh, the water and the rule, taken
-/// once per step.
+/// What the element force needs of the mesh and the rule, taken once per step.
 #[derive(Debug, Clone, Copy)]
 struct ForceConstants {
-    /// `K / ρ0` and `K`: the pressure of density `ρ` is `K ρ/ρ0 − K`.
-    bulk_per_rho0: f64,
-    bulk: f64,
     /// `1 / h`.
     inv_h: f64,
     mixed: bool,
@@ -153,21 +154,19 @@ struct ForceConstants {
 }
 
 impl ForceConstants {
-    fn new<const D: usize>(mesh: &GridMesh<D>, water: &Water, rule: &IntegrationRule) -> Self {
-        ForceConstants {
-            bulk_per_rho0: water.bulk / water.rho0,
-            bulk: water.bulk,
-            inv_h: 1.0 / mesh.h,
-            mixed: rule.mixed,
-            element_volume: rule.element_volume,
-        }
+    fn new<const D: usize>(mesh: &GridMesh<D>, rule: &IntegrationRule) -> Self {
+        ForceConstants { inv_h: 1.0 / mesh.h, mixed: rule.mixed, element_volume: rule.element_volume }
     }
 }
 
 /// Scatters the nodal forces of the elements of `block` into `force`, with
 /// (`VISCOUS`) or without the viscous stress.
+///
+/// # Safety
+/// `block` holds element slots of `mesh` that the element sums cover, and
+/// `velocity` and `force` cover the mesh's nodes.
 #[inline(always)]
-fn force_block<const D: usize, const VISCOUS: bool>(
+unsafe fn force_block<const D: usize, const VISCOUS: bool>(
     mesh: &GridMesh<D>,
     water: &Water,
     c: &ForceConstants,
@@ -177,19 +176,21 @@ fn force_block<const D: usize, const VISCOUS: bool>(
     force: &mut [Vector<D>],
 ) {
     let ns = simplices_per_cell(D);
+    // A copy in registers: the loop reads its constants every element.
+    let water = *water;
     let b = block.clone();
     let sums = elems.volume[b.clone()].iter().zip(&elems.mass[b.clone()]).zip(&elems.filled[b]);
     for (e, ((&vol, &mass), &filled)) in block.zip(sums) {
         if vol <= 0.0 {
             continue;
         }
-        // SAFETY: `e` is an element slot of `mesh` (the active slots are, asserted
-        // by the caller); `velocity` and `force` cover its nodes (asserted there too).
+        // SAFETY: `e` is an element slot of `mesh` and `velocity` and `force`
+        // cover its nodes (the contract).
         let (nodes, _) = unsafe { mesh.element_unchecked(e) };
         let w = if c.mixed && filled { c.element_volume } else { vol };
         // The volume-averaged point pressure Σ V p / Σ V: with a linear equation
         // of state, the pressure of the mean density Σ m / Σ V.
-        let p = c.bulk_per_rho0 * (mass / vol) - c.bulk;
+        let p = water.pressure(mass / vol);
         // Inlined: one copy of the element's force per simplex type.
         let f = mesh.with_simplex_perm(
             e % ns,
@@ -201,9 +202,9 @@ fn force_block<const D: usize, const VISCOUS: bool>(
                         // SAFETY: as above.
                         v[j] = unsafe { *velocity.get_unchecked(nodes[j]) };
                     }
-                    element_force(water, perm, c.inv_h, w * c.inv_h, p, Some(&v))
+                    element_force(water.mu, perm, c.inv_h, w * c.inv_h, p, Some(&v))
                 } else {
-                    element_force(water, perm, c.inv_h, w * c.inv_h, p, None)
+                    element_force(water.mu, perm, c.inv_h, w * c.inv_h, p, None)
                 }
             },
         );
@@ -216,9 +217,9 @@ fn force_block<const D: usize, const VISCOUS: bool>(
 
 /// Nodal forces `−Bᵀ σ w` (first `D+1` used) of a simplex with axis order
 /// `perm` (see [`GridMesh::with_simplex_perm`]) and edge `h`, with
-/// `a = w/h` for the integration weight `w`, mean point pressure `p` and
-/// the nodal velocities `v` (none when the fluid is inviscid: no viscous
-/// stress to compute).
+/// `a = w/h` for the integration weight `w`, mean point pressure `p`,
+/// viscosity `mu` and the nodal velocities `v` (none when the fluid is
+/// inviscid: no viscous stress to compute).
 ///
 /// With these gradients `−σ ∇N_j w` needs no product: writing
 /// `c_k = (w/h) σ e[πk]` (column `πk` of the stress), the forces are
@@ -227,7 +228,7 @@ fn force_block<const D: usize, const VISCOUS: bool>(
 /// linear in `L`, so that of `h L` is `h` times the element's.
 #[inline(always)]
 fn element_force<const D: usize>(
-    water: &Water,
+    mu: f64,
     perm: [usize; D],
     inv_h: f64,
     a: f64,
@@ -242,9 +243,8 @@ fn element_force<const D: usize>(
                 hl.set_column(perm[k], &(v[k + 1] - v[k]));
             }
             // (w/h) × the viscous stress of L = hL / h: the stress is linear in μ
-            // and in L, so it is that of water of viscosity (w/h) μ/h at hL.
-            let scaled = Water { mu: a * inv_h * water.mu, ..*water };
-            let sigma = scaled.viscous_stress(&hl);
+            // and in L, so it is that of viscosity (w/h) μ/h at hL.
+            let sigma = viscous_stress(a * inv_h * mu, &hl);
             for k in 0..D {
                 c[k] = sigma.column(perm[k]).into_owned();
                 c[k][perm[k]] -= a * p;
@@ -269,8 +269,7 @@ fn element_force<const D: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::CellKind;
-    use crate::scene::MaterialSpec;
+    use crate::core::mesh::CellKind;
 
     /// Uniform pseudo-random numbers in `[-1, 1)`.
     fn noise(seed: &mut u64) -> f64 {
@@ -288,7 +287,7 @@ mod tests {
         let (n, nn, ve) = (mesh.element_slots(), mesh.node_count(), mesh.element_volume());
         // A soft water, so that the pressure's round-off (relative to K) does not
         // hide the viscous part's.
-        let water = Water { mu, bulk: 100.0, ..Water::new(&MaterialSpec::default()) };
+        let water = Water::new(1000.0, 100.0, mu, 0.0);
         let mut seed = 7u64;
         let mut elems = Elements::new(n);
         for e in 0..n {
@@ -342,7 +341,7 @@ mod tests {
         }
         let n = mesh.element_slots();
         let ve = mesh.element_volume();
-        let water = Water::new(&MaterialSpec::default());
+        let water = Water::new(1000.0, 2.0e7, 1.0e-3, 0.0);
         let mut elems = Elements::new(n);
         for e in 0..n {
             elems.volume[e] = ve;

@@ -8,9 +8,12 @@
 //! mesh), and a point is located in O(1): floor to the cell, sort the `D`
 //! local coordinates, read off the barycentric weights.
 //!
-//! The rest of the solver only sees elements (an id, `D+1` node ids, constant
-//! shape gradients, a volume) through [`GridMesh::locate`] and friends, so an
-//! unstructured simplex mesh can take this type's place later.
+//! The element kernels rely on this structure: every element of a cell type
+//! has the same shape gradients, `±e[πk]/h` ([`GridMesh::with_simplex_perm`]),
+//! so the internal force and the strain divergence are differences of nodal
+//! values instead of products with gradient vectors. An unstructured simplex
+//! mesh would need kernels of its own (the dense formulas their tests compare
+//! against are a start).
 
 use nalgebra::SVector;
 

@@ -1,0 +1,34 @@
+//! Boundary conditions: walls ([`walls`]), inflow openings that add points
+//! with a prescribed velocity ([`inflow`]) and outflow openings that remove
+//! them under a prescribed pressure ([`outflow`]).
+
+pub mod inflow;
+pub mod outflow;
+pub mod walls;
+
+pub use inflow::{Hydrograph, Inflow};
+pub use outflow::{Outflow, OutflowInput, OutflowPressure};
+pub use walls::{NodeConditions, WallKind, NO_INFLOW};
+
+/// All boundary machinery of a run.
+#[derive(Debug, Clone)]
+pub struct Boundaries<const D: usize> {
+    /// Per-node walls and inflow membership.
+    pub nodes: NodeConditions,
+    /// Inflow openings, in scene order.
+    pub inflows: Vec<Inflow<D>>,
+    /// Outflow openings, in scene order.
+    pub outflows: Vec<Outflow<D>>,
+}
+
+impl<const D: usize> Boundaries<D> {
+    /// Mass created by inflows since t = 0, excluding the layer filled at the start.
+    pub fn mass_in(&self) -> f64 {
+        self.inflows.iter().map(|i| i.mass_in - i.batch_mass()).sum()
+    }
+
+    /// Mass removed by outflows.
+    pub fn mass_out(&self) -> f64 {
+        self.outflows.iter().map(|o| o.mass_out).sum()
+    }
+}

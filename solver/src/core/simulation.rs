@@ -1,0 +1,423 @@
+//! The pipeline: a simulation owns the physical state and advances it one
+//! explicit step at a time. [`Simulation::step_by`] is the list of stages in
+//! the order of docs/METHOD.md ("One step"), each a call into its own module.
+//!
+//! What a run does around the steps (when to sample, what to record, the
+//! report) is not here: see [`crate::run`].
+
+use crate::core::boundary::Boundaries;
+use crate::core::fields::{Accum, Elements, Grid};
+use crate::core::force::{classify, internal_force, IntegrationRule};
+use crate::core::geometry::Geometry;
+use crate::core::locations::Locations;
+use crate::core::mapping::{map_new_points, map_to_grid, reduce_mapping};
+use crate::core::mesh::{simplices_per_cell, GridMesh, Vector};
+use crate::core::monitor::{self, Limits};
+use crate::core::nodes::{nodal_accelerations, node_velocity};
+use crate::core::particles::{Particles, SortScratch};
+use crate::core::point_pass::{point_pass, PassStats, PointPassInputs};
+use crate::core::remap::remap_momentum;
+use crate::core::strain::{element_densities, strain_increments, SmoothingScratch};
+use crate::core::timestep::{StepLimit, TimeStepper};
+use crate::core::timing::{Stage, StageClock, StageTimes};
+use crate::core::water::Water;
+use crate::error::SolverError;
+
+/// Integration and smoothing options of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Options {
+    /// Integrate filled elements at their Gauss point, partly filled ones at the points.
+    pub mixed: bool,
+    /// An element is filled when its points' volume is at least this share of its own.
+    pub fill_threshold: f64,
+    /// Strain smoothing over filled elements with this weight of the smoothed value, or none.
+    pub strain_smoothing: Option<f64>,
+    /// Points of a filled element take the element's mean density.
+    pub pressure_smoothing: bool,
+    /// Nodal fill ratio below which a point of a partly filled element is on the free surface.
+    pub free_surface_fill: f64,
+    /// Reorder the points by cell every this many steps (0: never).
+    pub sort_interval: usize,
+}
+
+/// Everything a simulation starts from: built from a scene by
+/// [`crate::spec::build`], or by hand.
+#[derive(Debug, Clone)]
+pub struct Setup<const D: usize> {
+    /// The mesh with its domain and boundary layers.
+    pub geometry: Geometry<D>,
+    /// The fluid.
+    pub water: Water,
+    /// Gravity (m/s²).
+    pub gravity: Vector<D>,
+    /// Its magnitude, for hydrostatic pressures (m/s²).
+    pub g: f64,
+    /// Integration and smoothing options.
+    pub options: Options,
+    /// The time step bounds.
+    pub stepper: TimeStepper,
+    /// Walls and openings.
+    pub boundaries: Boundaries<D>,
+    /// The points at t = 0, with room for the points inflows will add (the
+    /// inflow layers are filled by [`Simulation::new`]).
+    pub particles: Particles<D>,
+    /// The stability monitor's bounds.
+    pub limits: Limits,
+}
+
+/// What the last step did, for whoever records a run.
+#[derive(Debug, Clone, Copy)]
+pub struct StepSummary {
+    /// Time step (s).
+    pub dt: f64,
+    /// Points of the step: those the point pass moved, less the ones it
+    /// sent out through an outflow (before the inflow added any).
+    pub points: usize,
+    /// Extremes and counts of the point pass.
+    pub pass: PassStats,
+}
+
+/// A simulation in `D` dimensions.
+pub struct Simulation<const D: usize> {
+    pub(crate) geo: Geometry<D>,
+    pub(crate) water: Water,
+    pub(crate) gravity: Vector<D>,
+    pub(crate) g: f64,
+    pub(crate) options: Options,
+    pub(crate) rule: IntegrationRule,
+    /// Elements next to an outflow opening (see [`classify`]).
+    pub(crate) outlet: Vec<bool>,
+    stepper: TimeStepper,
+    pub(crate) bounds: Boundaries<D>,
+    pub(crate) particles: Particles<D>,
+    limits: Limits,
+    /// Where each point was last located (kept by the point pass).
+    pub(crate) locs: Locations,
+    /// True when the scatter buffers hold the mapping of the current points
+    /// (the point pass did it); false after points were reordered.
+    pub(crate) mapped: bool,
+    pub(crate) grid: Grid<D>,
+    pub(crate) elems: Elements,
+    pub(crate) acc: Vec<Accum<D>>,
+    smoothing: SmoothingScratch,
+    sort: SortScratch<D>,
+    flags: Vec<u8>,
+    /// Indices of the points an outflow removes this step.
+    removed: Vec<u32>,
+    pub(crate) time: f64,
+    pub(crate) steps: u64,
+    dt: f64,
+    limit: StepLimit,
+    max_speed: f64,
+    /// Mass and number of the points at t = 0 (the inflow layers included).
+    initial: (f64, usize),
+    last: Option<StepSummary>,
+    /// Wall time per stage, when switched on ([`Simulation::time_stages`]).
+    stage_times: Option<StageTimes>,
+}
+
+impl<const D: usize> Simulation<D> {
+    /// Fills the inflow layers, sorts the points and sizes the buffers.
+    pub fn new(setup: Setup<D>) -> Self {
+        let Setup { geometry: geo, water, gravity, g, options, stepper, boundaries: mut bounds, mut particles, limits } =
+            setup;
+        for inflow in &mut bounds.inflows {
+            inflow.start(&mut particles, 0.0);
+        }
+        let mesh = &geo.mesh;
+        let ve = mesh.element_volume();
+        let rule =
+            IntegrationRule { mixed: options.mixed, filled_volume: options.fill_threshold * ve, element_volume: ve };
+        let threads = rayon::current_num_threads().max(1);
+        let (nodes, slots, ns) = (mesh.node_count(), mesh.element_slots(), simplices_per_cell(D));
+        let mut outlet = vec![false; slots];
+        for layer in &geo.outflows {
+            for &c in &layer.inner {
+                outlet[c * ns..(c + 1) * ns].fill(true);
+            }
+        }
+        let max_speed = particles.v.iter().map(|v| v.norm()).fold(0.0, f64::max);
+        let initial = (particles.total_mass(), particles.len());
+        let mut sim = Simulation {
+            water,
+            gravity,
+            g,
+            options,
+            rule,
+            outlet,
+            stepper,
+            bounds,
+            limits,
+            locs: Locations::with_capacity(particles.x.capacity()),
+            mapped: false,
+            particles,
+            grid: Grid::new(nodes),
+            elems: Elements::new(slots),
+            acc: (0..threads).map(|_| Accum::new(nodes, slots)).collect(),
+            smoothing: SmoothingScratch::new(nodes),
+            sort: SortScratch::default(),
+            flags: Vec::new(),
+            removed: Vec::new(),
+            time: 0.0,
+            steps: 0,
+            dt: 0.0,
+            limit: StepLimit::Acoustic,
+            max_speed,
+            initial,
+            last: None,
+            stage_times: None,
+            geo,
+        };
+        sim.particles.sort_by_cell(&sim.geo.mesh, &mut sim.sort);
+        sim
+    }
+
+    /// Switches per-stage wall-clock timing on (from zero) or off. Off by default.
+    pub fn time_stages(&mut self, on: bool) {
+        self.stage_times = on.then(StageTimes::default);
+    }
+    /// Wall time per stage since [`Simulation::time_stages`] switched it on.
+    pub fn stage_times(&self) -> Option<&StageTimes> {
+        self.stage_times.as_ref()
+    }
+    /// The mesh.
+    pub fn mesh(&self) -> &GridMesh<D> {
+        &self.geo.mesh
+    }
+    /// The mesh with its boundary layers.
+    pub fn geometry(&self) -> &Geometry<D> {
+        &self.geo
+    }
+    /// The points.
+    pub fn particles(&self) -> &Particles<D> {
+        &self.particles
+    }
+    /// Walls and openings, with the openings' running totals.
+    pub fn boundaries(&self) -> &Boundaries<D> {
+        &self.bounds
+    }
+    /// Material constants.
+    pub fn water(&self) -> &Water {
+        &self.water
+    }
+    /// Gravity (m/s²).
+    pub fn gravity(&self) -> &Vector<D> {
+        &self.gravity
+    }
+    /// Magnitude of gravity (m/s²).
+    pub fn g(&self) -> f64 {
+        self.g
+    }
+    /// Simulated time (s).
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+    /// Last time step (s) and the bound that set it.
+    pub fn last_dt(&self) -> (f64, StepLimit) {
+        (self.dt, self.limit)
+    }
+    /// Largest point speed after the last step (m/s).
+    pub fn max_speed(&self) -> f64 {
+        self.max_speed
+    }
+    /// What the last step did; none before the first.
+    pub fn last_step(&self) -> Option<&StepSummary> {
+        self.last.as_ref()
+    }
+    /// The time step the next step may take, and the bound that sets it.
+    pub fn stable_dt(&self) -> (f64, StepLimit) {
+        self.stepper.dt(self.max_speed)
+    }
+    /// Mass of the points at t = 0, the inflow layers included (kg; per
+    /// metre in 2D).
+    pub fn initial_mass(&self) -> f64 {
+        self.initial.0
+    }
+    /// Number of points at t = 0.
+    pub fn initial_points(&self) -> usize {
+        self.initial.1
+    }
+    /// Mass-balance error: |initial + inflow − outflow − now| relative to the
+    /// larger of the initial and inflow mass.
+    pub fn mass_balance_error(&self) -> f64 {
+        let now = self.particles.total_mass();
+        let (m0, m_in) = (self.initial.0, self.bounds.mass_in());
+        let scale = m0.max(m_in).max(f64::MIN_POSITIVE);
+        (m0 + m_in - self.bounds.mass_out() - now).abs() / scale
+    }
+    /// Pressure of point `i` (Pa).
+    pub fn pressure(&self, i: usize) -> f64 {
+        self.water.pressure(self.particles.density[i])
+    }
+
+    /// Advances one step of the stable size.
+    pub fn step(&mut self) -> Result<(), SolverError> {
+        self.step_by(self.stable_dt().0)
+    }
+
+    /// Advances one explicit step of `dt`, at most the stable step (a run
+    /// shortens steps to land on its sampling times). The stages, in order:
+    pub fn step_by(&mut self, dt: f64) -> Result<(), SolverError> {
+        let (stable, limit) = self.stable_dt();
+        let dt = dt.min(stable);
+        let (t0, t1) = (self.time, self.time + dt);
+        let mut clock = StageClock::start(&self.stage_times);
+        self.mapping(t0);
+        clock.lap(&mut self.stage_times, Stage::Mapping);
+        self.internal_force();
+        clock.lap(&mut self.stage_times, Stage::InternalForce);
+        self.nodal_acceleration(t0, t1, dt);
+        clock.lap(&mut self.stage_times, Stage::NodalAcceleration);
+        self.momentum_remap(t1, dt);
+        clock.lap(&mut self.stage_times, Stage::MomentumRemap);
+        self.strain(dt);
+        clock.lap(&mut self.stage_times, Stage::Strain);
+        let pass = self.point_pass(dt);
+        clock.lap(&mut self.stage_times, Stage::PointPass);
+        (self.time, self.steps, self.dt, self.limit) = (t1, self.steps + 1, dt, limit);
+        monitor::check(&self.limits, &self.water, &self.particles, &self.flags, &pass, self.steps, self.time)?;
+        self.remove_outflow_points(&pass);
+        let points = self.particles.len();
+        self.add_inflow_batches(t1, dt);
+        self.sort_points();
+        self.max_speed = pass.max_speed2.sqrt();
+        self.last = Some(StepSummary { dt, points, pass });
+        clock.finish(&mut self.stage_times, Stage::Bookkeeping);
+        Ok(())
+    }
+
+    /// Mapping: the sums of the point mapping (the last point pass mapped the
+    /// points; from scratch when it did not), the nodal velocities with their
+    /// conditions (for the viscous rate), and which elements are filled.
+    #[inline(never)]
+    fn mapping(&mut self, t0: f64) {
+        let Simulation { geo, bounds, particles, locs, acc, grid, elems, .. } = self;
+        let mesh = &geo.mesh;
+        if !self.mapped {
+            map_to_grid(mesh, particles, locs, acc);
+        }
+        let (nodes, inflows) = (&bounds.nodes, &bounds.inflows);
+        let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t0));
+        reduce_mapping(acc, grid, elems, velocity);
+        let fill = self.options.free_surface_fill;
+        classify(mesh, &self.rule, &self.outlet, &grid.volume, &nodes.full_volume, fill, elems);
+    }
+
+    /// Internal force with mixed integration, into the force buffers.
+    #[inline(never)]
+    fn internal_force(&mut self) {
+        internal_force(&self.geo.mesh, &self.water, &self.rule, &self.elems, &self.grid.velocity, &mut self.acc);
+    }
+
+    /// Outflow tractions, then `a = F/M + g` with the walls; inflow nodes
+    /// follow the inflow history.
+    #[inline(never)]
+    fn nodal_acceleration(&mut self, t0: f64, t1: f64, dt: f64) {
+        let Simulation { geo, bounds, acc, grid, elems, water, .. } = self;
+        let (mesh, ns) = (&geo.mesh, simplices_per_cell(D));
+        for out in &mut bounds.outflows {
+            let ev = &elems.volume;
+            let cell_volume = |c: usize| ev[c * ns..(c + 1) * ns].iter().sum();
+            out.apply_traction(mesh, water, self.g, dt, cell_volume, &mut acc[0].force);
+            // The traction acts on nodes of cells holding water: active nodes.
+            acc[0].force_nodes = acc[0].force_nodes.union(grid.active);
+        }
+        let inflows = &bounds.inflows;
+        let inflow_a = |i: usize| (inflows[i].velocity(t1) - inflows[i].velocity(t0)) / dt;
+        nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, inflow_a);
+    }
+
+    /// The momentum the points map back once their velocities are updated,
+    /// from their consistent mass matrix, and the nodal velocities from it.
+    #[inline(never)]
+    fn momentum_remap(&mut self, t1: f64, dt: f64) {
+        let (nodes, inflows) = (&self.bounds.nodes, &self.bounds.inflows);
+        let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t1));
+        remap_momentum(&self.geo.mesh, &self.elems, dt, &mut self.acc, &mut self.grid, velocity);
+    }
+
+    /// Volumetric strain increments, smoothed, and the element densities.
+    #[inline(never)]
+    fn strain(&mut self, dt: f64) {
+        let o = &self.options;
+        strain_increments(
+            &self.geo.mesh,
+            &self.grid.velocity,
+            dt,
+            o.strain_smoothing,
+            &mut self.elems,
+            &mut self.smoothing,
+        );
+        element_densities(&self.water, o.pressure_smoothing, &mut self.elems);
+    }
+
+    /// The pass over the points: velocities, positions, densities and the
+    /// mapping for the next step.
+    #[inline(never)]
+    fn point_pass(&mut self, dt: f64) -> PassStats {
+        let inputs = PointPassInputs {
+            mesh: &self.geo.mesh,
+            water: &self.water,
+            velocity: &self.grid.velocity,
+            accel: &self.grid.accel,
+            node_volume: &self.grid.volume,
+            full_volume: &self.bounds.nodes.full_volume,
+            elems: &self.elems,
+            smooth_pressure: self.options.pressure_smoothing,
+            free_surface_fill: self.options.free_surface_fill,
+            dt,
+        };
+        let pass = point_pass(&inputs, &mut self.particles, &mut self.locs, &mut self.flags, &mut self.acc);
+        self.mapped = true;
+        pass
+    }
+
+    /// Removes the points that entered an outflow layer and counts their mass
+    /// (a few per step, so the last points move into their places). Flagged
+    /// points were not mapped: the buffers still match.
+    #[inline(never)]
+    fn remove_outflow_points(&mut self, pass: &PassStats) {
+        if pass.flagged == 0 {
+            return;
+        }
+        self.removed.clear();
+        for (i, &f) in self.flags.iter().enumerate() {
+            if f != 0 {
+                let o = &mut self.bounds.outflows[f as usize - 1];
+                o.mass_out += self.particles.mass[i];
+                o.removed += 1;
+                self.removed.push(i as u32);
+            }
+        }
+        self.particles.swap_remove_sorted(&self.removed);
+        self.locs.swap_remove_sorted(&self.removed);
+    }
+
+    /// New inflow batches once the last one has travelled a cell, mapped on
+    /// top of the others.
+    #[inline(never)]
+    fn add_inflow_batches(&mut self, t1: f64, dt: f64) {
+        let before = self.particles.len();
+        for inflow in &mut self.bounds.inflows {
+            inflow.advance(&mut self.particles, t1, dt);
+        }
+        if self.particles.len() != before {
+            map_new_points(&self.geo.mesh, &self.particles, before, &mut self.locs, &mut self.acc[0]);
+        }
+    }
+
+    /// Reorders the points by cell every `sort_interval` steps (memory
+    /// locality only); the kept locations follow, the sums stay.
+    #[inline(never)]
+    fn sort_points(&mut self) {
+        let every = self.options.sort_interval as u64;
+        if every > 0 && self.steps.is_multiple_of(every) {
+            self.particles.sort_by_cell(&self.geo.mesh, &mut self.sort);
+            self.locs.permute(self.sort.order());
+        }
+    }
+}

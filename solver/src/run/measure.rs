@@ -1,0 +1,189 @@
+//! The quantities a scene asks for, measured on a simulation now: its time
+//! series, its metrics and its section samples.
+
+use crate::core::mesh::CellKind;
+use crate::core::Simulation;
+use crate::run::probe::{self, SectionProbe};
+use crate::run::report::SectionSample;
+use crate::spec::build::to_box;
+use crate::spec::{MetricKind, Scene, SeriesKind};
+
+/// Where a scene's measurements are taken from: the bed (lowest domain y),
+/// the left wall (lowest domain x), the domain's x range and z extent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Frame {
+    /// Lowest y of the domain boxes (m).
+    pub bed: f64,
+    /// Lowest x of the domain boxes (m).
+    pub left: f64,
+    /// x range of the domain boxes (m).
+    pub x_range: (f64, f64),
+    /// z extent of the first box in 3D, 1 in 2D (m).
+    pub thickness: f64,
+}
+
+impl Frame {
+    /// The frame of `scene` run in `D` dimensions.
+    pub fn of<const D: usize>(scene: &Scene) -> Self {
+        let (mut bed, mut left) = (f64::INFINITY, f64::INFINITY);
+        let mut xmax = f64::NEG_INFINITY;
+        for b in &scene.mesh.boxes {
+            let (lo, hi) = to_box::<D>(&b.min, &b.max, scene.thickness());
+            bed = bed.min(lo[1]);
+            left = left.min(lo[0]);
+            xmax = xmax.max(hi[0]);
+        }
+        let thickness = if D == 3 {
+            let b = &scene.mesh.boxes[0];
+            let (lo, hi) = to_box::<D>(&b.min, &b.max, scene.thickness());
+            hi[2] - lo[2]
+        } else {
+            1.0
+        };
+        Frame { bed, left, x_range: (left, xmax), thickness }
+    }
+}
+
+/// A scene's measurements on a simulation at its current time.
+pub struct Measure<'a, const D: usize> {
+    /// What to measure.
+    pub scene: &'a Scene,
+    /// What to measure it on.
+    pub sim: &'a Simulation<D>,
+    /// Where.
+    pub frame: &'a Frame,
+}
+
+impl<const D: usize> Measure<'_, D> {
+    fn probe(&self) -> SectionProbe<'_, D> {
+        SectionProbe {
+            parts: self.sim.particles(),
+            water: self.sim.water(),
+            cell: self.sim.mesh().h,
+            thickness: self.frame.thickness,
+            x_range: self.frame.x_range,
+        }
+    }
+
+    /// Bed under x: the lowest domain cell of the column just upstream of x.
+    pub fn bed_at(&self, x: f64) -> f64 {
+        let mesh = self.sim.mesh();
+        let h = mesh.h;
+        let i = ((x - 1e-9 * h - mesh.origin[0]) / h).floor() as i64;
+        let mut lowest = f64::INFINITY;
+        for c in 0..mesh.cell_count() {
+            if mesh.kind(c) == CellKind::Domain && mesh.cell_coords(c)[0] == i {
+                lowest = lowest.min(mesh.cell_min(c)[1]);
+            }
+        }
+        if lowest.is_finite() {
+            lowest
+        } else {
+            self.frame.bed
+        }
+    }
+
+    /// Samples section `k` of the scene.
+    pub fn section(&self, k: usize) -> SectionSample {
+        let s = &self.scene.sections[k];
+        let bed = s.bed.unwrap_or_else(|| self.bed_at(s.x));
+        let hw = s.half_width.unwrap_or(self.sim.mesh().h / 10.0);
+        let (t, g, yc) = (self.sim.time(), self.sim.g(), self.scene.output.critical_depth);
+        self.probe().sample(&s.name, s.x, bed, hw, s.bins, t, g, yc)
+    }
+
+    /// The value of a time series.
+    pub fn series(&self, kind: SeriesKind) -> f64 {
+        let (sim, h, frame) = (self.sim, self.sim.mesh().h, self.frame);
+        let parts = sim.particles();
+        match kind {
+            SeriesKind::FrontX => probe::front_x(parts, frame.bed, h),
+            SeriesKind::BackHeight => probe::back_height(parts, frame.left, h),
+            SeriesKind::BottomPressure => {
+                probe::bed_pressure(parts, sim.water(), sim.g(), frame.bed, h, f64::MIN, f64::MAX)
+            }
+            SeriesKind::Particles => parts.len() as f64,
+            SeriesKind::Mass => parts.total_mass(),
+            SeriesKind::MaxSpeed => sim.max_speed(),
+            SeriesKind::Energy => probe::total_energy(parts, sim.water(), sim.gravity()),
+            SeriesKind::InflowMass => sim.boundaries().mass_in(),
+            SeriesKind::OutflowMass => sim.boundaries().mass_out(),
+            SeriesKind::Dt => sim.last_dt().0,
+        }
+    }
+
+    /// Reference depth: the first inflow's opening height, else the first water body's.
+    fn reference_depth(&self) -> Option<f64> {
+        if let Some(i) = self.scene.inflow.first() {
+            if i.face.axis() != 1 {
+                return Some(i.max[1] - i.min[1]);
+            }
+        }
+        self.scene.water.first().map(|w| w.surface.unwrap_or(w.max[1]) - w.min[1])
+    }
+
+    /// Value of metric `k` of the scene now, and its default reference. The
+    /// outflow rate is taken since `outflow_mark` (time, mass out then).
+    pub fn metric(&self, k: usize, outflow_mark: Option<(f64, f64)>) -> (f64, Option<f64>) {
+        let spec = &self.scene.metrics[k];
+        let sim = self.sim;
+        let (parts, water, g, time) = (sim.particles(), sim.water(), sim.g(), sim.time());
+        let h = sim.mesh().h;
+        let rho0 = water.rho0;
+        let yc = self.scene.output.critical_depth;
+        let (xlo, xhi) = self.frame.x_range;
+        let bed = self.frame.bed;
+        let from = spec.from.unwrap_or(xlo + 0.25 * (xhi - xlo));
+        let to = spec.to.unwrap_or(xlo + 0.75 * (xhi - xlo));
+        let inflow_v = sim.boundaries().inflows.first().map(|i| i.hydrograph.at(time));
+        let section_depth = || {
+            let name = spec.section.as_deref().unwrap_or_default();
+            self.scene.sections.iter().find(|s| s.name == name).map_or(f64::NAN, |s| self.probe().depth(s.x))
+        };
+        match spec.name {
+            MetricKind::BottomPressure => {
+                let (lo, hi) = (spec.from.unwrap_or(f64::MIN), spec.to.unwrap_or(f64::MAX));
+                let v = probe::bed_pressure(parts, water, g, bed, h, lo, hi);
+                (v, self.reference_depth().map(|d| rho0 * g * d))
+            }
+            MetricKind::FrontX => (probe::front_x(parts, bed, h), None),
+            MetricKind::Depth => {
+                let probe = self.probe();
+                let n = ((to - from) / h).round().max(1.0) as usize;
+                let sum: f64 = (0..=n).map(|i| probe.depth(from + (to - from) * i as f64 / n as f64)).sum();
+                (sum / (n + 1) as f64, self.reference_depth())
+            }
+            MetricKind::MeanVelocity => (probe::mean_velocity(parts, from, to), inflow_v),
+            MetricKind::BedPressure => {
+                let v = probe::bed_pressure(parts, water, g, bed, h, from, to);
+                (v, self.reference_depth().map(|d| rho0 * g * d))
+            }
+            MetricKind::OutflowRate => {
+                let out = sim.boundaries().mass_out();
+                let rate = match outflow_mark {
+                    Some((t0, m0)) if time > t0 => (out - m0) / (time - t0),
+                    _ => 0.0,
+                };
+                let thickness = if D == 3 { self.frame.thickness } else { 1.0 };
+                let reference = match (inflow_v, self.reference_depth()) {
+                    (Some(v), Some(d)) => Some(rho0 * v * d * thickness),
+                    _ => None,
+                };
+                (rate, reference)
+            }
+            MetricKind::BrinkDepth => (section_depth(), yc.map(|y| 0.715 * y)),
+            MetricKind::EndDepthRatio => (yc.map_or(f64::NAN, |y| section_depth() / y), Some(0.715)),
+            MetricKind::MassBalance => (sim.mass_balance_error(), Some(0.0)),
+            MetricKind::MomentumResidual => {
+                let name = spec.section.as_deref().unwrap_or_default();
+                let Some(sec) = self.scene.sections.iter().find(|s| s.name == name) else { return (f64::NAN, None) };
+                let up = spec.from.unwrap_or(sec.x - 3.5 * yc.unwrap_or(0.0));
+                let probe = self.probe();
+                let m_up = probe.integrals(up).momentum();
+                let m_brink = probe.integrals(sec.x).momentum();
+                let residual = if m_up > 0.0 { (m_up - m_brink) / m_up } else { f64::NAN };
+                (residual, Some(0.0))
+            }
+        }
+    }
+}

@@ -1,0 +1,72 @@
+//! What a scene can ask a run to measure: time series and end-of-run
+//! metrics. The names are the serde spellings (snake case), the one list of
+//! them; [`crate::wire::name`] gives the spelling back for the report.
+
+use serde::{Deserialize, Serialize};
+
+/// Time series a scene can ask for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SeriesKind {
+    /// Largest x of water on the floor (within one cell of the lowest bed).
+    FrontX,
+    /// Height of the highest point within one cell of the left wall.
+    BackHeight,
+    /// Bed pressure under the water, extrapolated from the lowest cell row.
+    BottomPressure,
+    /// Number of points.
+    Particles,
+    /// Mass of all points.
+    Mass,
+    /// Largest point speed.
+    MaxSpeed,
+    /// Kinetic + potential + stored elastic energy.
+    Energy,
+    /// Mass created by inflows so far.
+    InflowMass,
+    /// Mass removed by outflows so far.
+    OutflowMass,
+    /// Time step.
+    Dt,
+}
+
+/// End-of-run scalar results a scene can ask for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MetricKind {
+    /// Mean bed pressure under the water (extrapolated from the lowest row); reference ρ0 g h.
+    BottomPressure,
+    /// Front position (largest x on the floor).
+    FrontX,
+    /// Mean free-surface depth over `[from, to]`; reference the first inflow's depth.
+    Depth,
+    /// Volume-averaged horizontal velocity over `[from, to]`; reference the inflow velocity.
+    MeanVelocity,
+    /// Mean bed pressure over `[from, to]`; reference ρ0 g times the reference depth.
+    BedPressure,
+    /// Outflow mass rate over the last `window` seconds; reference the inflow mass rate.
+    OutflowRate,
+    /// Depth at a section at the end of the run; reference 0.715 y_c.
+    BrinkDepth,
+    /// Brink depth over y_c; reference 0.715 (Rouse).
+    EndDepthRatio,
+    /// Relative mass-balance error; reference 0.
+    MassBalance,
+    /// Momentum balance between a section `from` (default 3.5 y_c upstream) and
+    /// the brink section: (M_up − M_brink) / M_up with M = ∫ (p + ρ u²) dy;
+    /// reference 0 (a frictionless horizontal bed conserves it).
+    MomentumResidual,
+}
+
+impl MetricKind {
+    /// True for metrics that read a named section.
+    pub fn needs_section(self) -> bool {
+        matches!(self, MetricKind::BrinkDepth | MetricKind::EndDepthRatio | MetricKind::MomentumResidual)
+    }
+
+    /// True for metrics averaged over a window at the end of the run (a rate
+    /// or a balance is read once, at the end).
+    pub fn windowed(self) -> bool {
+        !matches!(self, MetricKind::OutflowRate | MetricKind::MassBalance)
+    }
+}

@@ -1,0 +1,142 @@
+//! Whole-step checks on shipped scenes: the fast step against plain
+//! recomputations of what it fuses.
+
+use crate::core::fields::{Accum, Elements, Grid};
+use crate::core::locations::Locations;
+use crate::core::mapping::{map_to_grid, reduce_mapping};
+use crate::core::mesh::Vector;
+use crate::core::Simulation;
+use crate::spec::Scene;
+
+/// The shipped free overfall at a coarse cell: inflow, two outflows,
+/// corner projections at the brink, sorting.
+fn coarse_overfall() -> Scene {
+    let mut scene = Scene::from_toml_str(include_str!("../../cases/free-overfall.toml")).unwrap();
+    scene.mesh.cell = 0.03;
+    scene.particles.per_element = 4;
+    scene
+}
+
+/// Largest difference between the sums the point pass mapped for the next
+/// step and a mapping of the same points from scratch, relative to the
+/// largest value of each field.
+fn fused_mapping_error<const D: usize>(sim: &Simulation<D>) -> f64 {
+    let mesh = sim.mesh();
+    let (nodes, slots) = (mesh.node_count(), mesh.element_slots());
+    let mut acc = vec![Accum::<D>::new(nodes, slots)];
+    let mut locs = Locations::default();
+    let (mut grid, mut elems) = (Grid::<D>::new(nodes), Elements::new(slots));
+    map_to_grid(mesh, sim.particles(), &mut locs, &mut acc);
+    let no_velocity = |_, _, _: &Vector<D>| Vector::<D>::zeros();
+    reduce_mapping(&acc, &mut grid, &mut elems, no_velocity);
+    let (mut fgrid, mut felems) = (Grid::<D>::new(nodes), Elements::new(slots));
+    reduce_mapping(&sim.acc, &mut fgrid, &mut felems, no_velocity);
+    let rel = |a: &[f64], b: &[f64]| {
+        let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(f64::MIN_POSITIVE);
+        a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs() / scale))
+    };
+    let px: Vec<f64> = grid.momentum.iter().map(|p| p[0]).collect();
+    let fpx: Vec<f64> = fgrid.momentum.iter().map(|p| p[0]).collect();
+    [
+        rel(&grid.mass, &fgrid.mass),
+        rel(&grid.volume, &fgrid.volume),
+        rel(&px, &fpx),
+        rel(&elems.volume, &felems.volume),
+        rel(&elems.mass, &felems.mass),
+        rel(elems.edge_mass.as_flattened(), felems.edge_mass.as_flattened()),
+    ]
+    .into_iter()
+    .fold(0.0, f64::max)
+}
+
+/// The point pass maps the points it moves for the next step, skipping
+/// the ones an outflow removes; with inflow batches arriving, points
+/// leaving through two outflows and sorting, the sums it leaves must be
+/// those of a fresh mapping at every step.
+#[test]
+fn fused_mapping_equals_a_fresh_mapping() {
+    let mut sim = Simulation::<2>::from_scene(&coarse_overfall()).unwrap();
+    let (mut checked, mut removed) = (0, 0);
+    for _ in 0..5000 {
+        sim.step().unwrap();
+        if sim.mapped {
+            let err = fused_mapping_error(&sim);
+            assert!(err < 1e-12, "step {}: fused mapping differs by {err:e}", sim.steps());
+            checked += 1;
+        }
+        removed = sim.boundaries().outflows.iter().map(|o| o.removed).sum::<u64>();
+    }
+    assert!(checked > 4000, "{checked} steps checked");
+    assert!(removed > 0, "no point reached an outflow in the test window");
+}
+
+/// Largest differences between two point sets, index by index: position
+/// (m), velocity (m/s), density (kg/m³); `None` if the counts or masses differ.
+fn point_differences<const D: usize>(
+    a: &crate::core::particles::Particles<D>,
+    b: &crate::core::particles::Particles<D>,
+) -> Option<[f64; 3]> {
+    if a.len() != b.len() || a.mass != b.mass {
+        return None;
+    }
+    let mut d = [0.0f64; 3];
+    for i in 0..a.len() {
+        d[0] = d[0].max((a.x[i] - b.x[i]).amax());
+        d[1] = d[1].max((a.v[i] - b.v[i]).amax());
+        d[2] = d[2].max((a.density[i] - b.density[i]).abs());
+    }
+    Some(d)
+}
+
+/// Runs the fast step beside the plain reference step ([`crate::core::reference`])
+/// for `steps` steps of `scene`, from the state the fast step reached when
+/// the water first left through an outflow; each step starts both from the
+/// same state. Every point's position, velocity and density must agree to
+/// round-off, and the steps compared must have exercised the rules.
+fn fast_step_matches_reference<const D: usize>(scene: &Scene, steps: usize) {
+    use crate::core::reference;
+    let mut sim = Simulation::<D>::from_scene(scene).unwrap();
+    let removed = |sim: &Simulation<D>| sim.boundaries().outflows.iter().map(|o| o.removed).sum::<u64>();
+    while removed(&sim) == 0 {
+        sim.step().unwrap();
+        assert!(sim.time() < 2.0, "no water reached an outflow");
+    }
+    let mut seen = reference::Events::default();
+    let (mut sorted, mut worst) = (0, [0.0f64; 3]);
+    for k in 0..steps {
+        let dt = sim.stable_dt().0;
+        let (want, ev) = reference::step(&sim, dt);
+        sim.step_by(dt).unwrap();
+        let d = point_differences(&want, sim.particles())
+            .unwrap_or_else(|| panic!("step {k}: {} points, the reference has {}", sim.particles().len(), want.len()));
+        // Round-off: positions move ~1e-4 m per step, densities ~1e3 kg/m³.
+        assert!(
+            d[0] <= 1e-14 && d[1] <= 1e-11 && d[2] <= 1e-10,
+            "{D}D step {k}: the fast step differs from the reference by {d:?} (position m, velocity m/s, density kg/m³)"
+        );
+        for (w, x) in worst.iter_mut().zip(d) {
+            *w = w.max(x);
+        }
+        seen.projected += ev.projected;
+        seen.clamped += ev.clamped;
+        seen.surface += ev.surface;
+        seen.removed += ev.removed;
+        seen.created += ev.created;
+        sorted += ev.sorted as usize;
+    }
+    println!("{D}D, {steps} steps: largest differences {worst:?}; {seen:?}, {sorted} sorts");
+    assert!(seen.projected > 0 && seen.clamped > 0 && seen.surface > 0, "rules not exercised: {seen:?}");
+    assert!(seen.removed > 0 && seen.created > 0 && sorted > 0, "openings or sorting not exercised: {seen:?}");
+}
+
+#[test]
+fn fast_step_matches_the_reference_step_2d() {
+    fast_step_matches_reference::<2>(&coarse_overfall(), 400);
+}
+
+#[test]
+fn fast_step_matches_the_reference_step_3d() {
+    let mut scene = coarse_overfall();
+    scene.dimension = 3;
+    fast_step_matches_reference::<3>(&scene, 150);
+}
