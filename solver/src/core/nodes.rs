@@ -35,13 +35,15 @@ pub fn node_velocity<const D: usize>(
 
 /// `a = F / m + g` at every active node (zero where there is no mass), with
 /// `F` the sum of the force buffers of `acc` (internal force and
-/// tractions), walls applied, inflow nodes given their inflow's acceleration
-/// `inflow_a(i)`. Every node a buffer wrote holds mass, so it is active.
+/// tractions), walls applied to the step `dt` it makes from the node's
+/// velocity, inflow nodes given their inflow's acceleration `inflow_a(i)`.
+/// Every node a buffer wrote holds mass, so it is active.
 pub fn nodal_accelerations<const D: usize>(
     grid: &mut Grid<D>,
     acc: &[Accum<D>],
     nodes: &NodeConditions,
     gravity: &Vector<D>,
+    dt: f64,
     inflow_a: impl Fn(usize) -> Vector<D> + Sync,
 ) {
     let r = grid.active.range();
@@ -49,8 +51,9 @@ pub fn nodal_accelerations<const D: usize>(
     for a in acc {
         assert!(a.force.len() >= r.end, "force buffer shorter than the grid");
     }
-    let mass = &grid.mass[r.clone()];
-    grid.accel[r].par_iter_mut().zip(mass).enumerate().with_min_len(PAR_MIN).for_each(|(i, (out, &m))| {
+    let (mass, velocity) = (&grid.mass[r.clone()], &grid.velocity[r.clone()]);
+    let inputs = mass.par_iter().zip(velocity);
+    grid.accel[r].par_iter_mut().zip(inputs).enumerate().with_min_len(PAR_MIN).for_each(|(i, (out, (&m, v)))| {
         let n = lo + i;
         let mut a = if m > 0.0 {
             let mut f = Vector::<D>::zeros();
@@ -62,7 +65,7 @@ pub fn nodal_accelerations<const D: usize>(
         } else {
             Vector::<D>::zeros()
         };
-        nodes.apply_walls(n, &mut a);
+        nodes.apply_walls_to_acceleration(n, v, &mut a, dt);
         if nodes.inflow[n] != NO_INFLOW {
             a = inflow_a(nodes.inflow[n] as usize);
         }

@@ -313,8 +313,8 @@ impl<const D: usize> Simulation<D> {
         internal_force(&self.geo.mesh, &self.water, &self.rule, &self.elems, &self.grid.velocity, &mut self.acc);
     }
 
-    /// Outflow tractions, then `a = F/M + g` with the walls; inflow nodes
-    /// follow the inflow history.
+    /// Outflow tractions, then `a = F/M + g` with the walls (on the velocity
+    /// it leads to); inflow nodes follow the inflow history.
     #[inline(never)]
     fn nodal_acceleration(&mut self, t0: f64, t1: f64, dt: f64) {
         let Simulation { geo, bounds, acc, grid, elems, water, .. } = self;
@@ -328,7 +328,7 @@ impl<const D: usize> Simulation<D> {
         }
         let inflows = &bounds.inflows;
         let inflow_a = |i: usize| (inflows[i].velocity(t1) - inflows[i].velocity(t0)) / dt;
-        nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, inflow_a);
+        nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, dt, inflow_a);
     }
 
     /// The momentum the points map back once their velocities are updated,

@@ -13,7 +13,7 @@ use crate::core::Simulation;
 use crate::run::measure::Measure;
 use crate::run::probe;
 use crate::run::report::{MassReport, MeshReport, Metric, ParticleReport, Report, SectionSample, StabilityReport};
-use crate::spec::{OutflowPressure, Scene, SeriesKind, WallKind};
+use crate::spec::{Contact, OutflowPressure, Scene, SeriesKind, WallKind};
 
 /// Samples a windowed metric takes over its window.
 pub const METRIC_SAMPLES: usize = 21;
@@ -236,6 +236,7 @@ impl Recorder {
             },
             snapped: crate::spec::build::snapped_fields(&sim.geometry().snapped),
             stopped_early,
+            failure: None,
         }
     }
 }
@@ -271,6 +272,10 @@ fn features(scene: &Scene) -> Vec<String> {
     f.push(match scene.boundary.walls {
         WallKind::Slip => "slip_walls",
         WallKind::NoSlip => "no_slip_walls",
+    });
+    f.push(match scene.boundary.contact {
+        Contact::Separable => "separable_walls",
+        Contact::Bilateral => "bilateral_walls",
     });
     f.into_iter().map(String::from).collect()
 }

@@ -141,7 +141,8 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
             Outflow::new(&input, layer, mesh)
         })
         .collect();
-    let boundaries = Boundaries { nodes: NodeConditions::new(mesh, scene.boundary.walls), inflows, outflows };
+    let nodes = NodeConditions::new(mesh, scene.boundary.walls, scene.boundary.contact);
+    let boundaries = Boundaries { nodes, inflows, outflows };
 
     // Capacity: a full domain plus the layers, so inflow never reallocates.
     let present = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).count();

@@ -22,7 +22,7 @@ pub mod validate;
 
 use serde::{Deserialize, Serialize};
 
-pub use crate::core::boundary::{OutflowPressure, WallKind};
+pub use crate::core::boundary::{Contact, OutflowPressure, WallKind};
 pub use crate::core::geometry::Face;
 pub use crate::core::seeding::InitialStress;
 use crate::error::SceneError;
@@ -165,9 +165,13 @@ pub struct IntegrationSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BoundarySpec {
-    /// Condition on every wall (boundary faces without inflow or outflow).
+    /// Condition along every wall (boundary faces without inflow or outflow).
     #[serde(default = "default_walls")]
     pub walls: WallKind,
+    /// Condition across the walls: `separable` (water presses on a wall and
+    /// may leave it) or `bilateral` (the normal velocity is zero both ways).
+    #[serde(default = "default_contact")]
+    pub contact: Contact,
 }
 
 /// Run length and time step.
@@ -367,6 +371,9 @@ fn default_sort_interval() -> usize {
 fn default_walls() -> WallKind {
     WallKind::Slip
 }
+fn default_contact() -> Contact {
+    Contact::Separable
+}
 fn default_courant() -> f64 {
     0.98
 }
@@ -419,7 +426,7 @@ impl Default for IntegrationSpec {
 }
 impl Default for BoundarySpec {
     fn default() -> Self {
-        BoundarySpec { walls: default_walls() }
+        BoundarySpec { walls: default_walls(), contact: default_contact() }
     }
 }
 impl Default for StabilitySpec {

@@ -8,7 +8,7 @@ pub mod walls;
 
 pub use inflow::{Hydrograph, Inflow};
 pub use outflow::{Outflow, OutflowInput, OutflowPressure};
-pub use walls::{NodeConditions, WallKind, NO_INFLOW};
+pub use walls::{Contact, NodeConditions, WallKind, NO_INFLOW};
 
 /// All boundary machinery of a run.
 #[derive(Debug, Clone)]

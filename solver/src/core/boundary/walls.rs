@@ -1,24 +1,35 @@
 //! Walls: which velocity components a node holds at zero.
 //!
 //! A node is on a wall normal to axis `d` when all the mesh cells around it
-//! lie on one side along `d`. Frictionless walls zero that velocity
-//! component; no-slip walls zero all of them. A node at a re-entrant corner
-//! of the domain (the brink of a free overfall) has cells on both sides along
-//! every axis and is left free, so water leaves the corner without the
-//! vertical fixity the paper blames for its high bed pressure; a point that
-//! would cut the corner into the solid is put back on the wall by the point
-//! pass ([`crate::core::point_pass`]).
+//! lie on one side along `d`; the solid is on the other side. A node at a
+//! re-entrant corner of the domain (the brink of a free overfall) has cells
+//! on both sides along every axis and is left free, so water leaves the
+//! corner without the vertical fixity the paper blames for its high bed
+//! pressure; a point that would cut the corner into the solid is put back on
+//! the wall by the point pass ([`crate::core::point_pass`]).
 //!
-//! [`NodeConditions::apply_walls`] is the one place the wall condition is
-//! applied to nodes, velocities and accelerations alike; [`destination`] is
-//! the one place it is applied to a moved point.
+//! **Separable contact** (the default): water presses on a wall but does not
+//! pull on it. With `n` the normal pointing into the solid, a nodal velocity
+//! in contact (`v·n ≥ 0`) loses its normal component on a frictionless wall
+//! and all of it on a no-slip wall; a velocity leaving the wall (`v·n < 0`)
+//! is free. An acceleration is constrained through the velocity it leads to:
+//! `v + a Δt` is put through the same rule and `a` set to what makes it so,
+//! so a node at rest on a wall is held up by it and a node moving away is
+//! let go. At a corner each wall acts on its own axis. **Bilateral** contact
+//! (the earlier condition, `boundary.contact = "bilateral"`) holds the normal
+//! component at zero both ways: water touching a wall or a ceiling stays on it.
+//!
+//! [`NodeConditions::apply_walls`] and
+//! [`NodeConditions::apply_walls_to_acceleration`] are the one place the
+//! wall condition is applied to nodes; [`destination`] is the one place it is
+//! applied to a moved point.
 
 use serde::{Deserialize, Serialize};
 
 use crate::core::geometry::for_each_cell;
 use crate::core::mesh::{simplices_per_cell, CellKind, GridMesh, Vector};
 
-/// Wall behaviour.
+/// Wall behaviour along the wall.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WallKind {
@@ -28,14 +39,30 @@ pub enum WallKind {
     NoSlip,
 }
 
+/// Wall behaviour across the wall.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Contact {
+    /// Water presses on the wall and may leave it.
+    Separable,
+    /// The normal velocity is zero both ways: water touching the wall stays on it.
+    Bilateral,
+}
+
 /// No inflow at this node.
 pub const NO_INFLOW: u16 = u16::MAX;
 
 /// Kinematic conditions of every node, fixed for the run.
 #[derive(Debug, Clone)]
 pub struct NodeConditions {
-    /// Bit `d` set: the velocity component `d` is held at zero (a wall).
-    pub fixed_axes: Vec<u8>,
+    /// Bit `d` set: a wall normal to axis `d` with the solid on the `−d` side.
+    pub wall_below: Vec<u8>,
+    /// Bit `d` set: a wall normal to axis `d` with the solid on the `+d` side.
+    pub wall_above: Vec<u8>,
+    /// Along the walls.
+    pub walls: WallKind,
+    /// Across the walls.
+    pub contact: Contact,
     /// Inflow id whose velocity the node takes, or [`NO_INFLOW`].
     pub inflow: Vec<u16>,
     /// Volume share of the node in the domain and inflow elements around it
@@ -46,9 +73,9 @@ pub struct NodeConditions {
 
 impl NodeConditions {
     /// Derives wall and inflow conditions from the cell kinds.
-    pub fn new<const D: usize>(mesh: &GridMesh<D>, walls: WallKind) -> Self {
+    pub fn new<const D: usize>(mesh: &GridMesh<D>, walls: WallKind, contact: Contact) -> Self {
         let nn = mesh.node_count();
-        let mut fixed_axes = vec![0u8; nn];
+        let (mut wall_below, mut wall_above) = (vec![0u8; nn], vec![0u8; nn]);
         let mut inflow = vec![NO_INFLOW; nn];
         let mut full_volume = vec![0.0; nn];
         let ve = mesh.element_volume();
@@ -72,7 +99,7 @@ impl NodeConditions {
                 }
             }
         }
-        for (n, fixed) in fixed_axes.iter_mut().enumerate() {
+        for n in 0..nn {
             let ijk = mesh.node_coords(n);
             let lo = ijk.map(|i| i - 1);
             let hi = ijk.map(|i| i + 1);
@@ -94,29 +121,67 @@ impl NodeConditions {
             if !any {
                 continue;
             }
-            let mut bits = 0u8;
             for d in 0..D {
-                if !(below[d] && above[d]) {
-                    bits |= 1 << d;
+                // Cells on one side only: the solid is on the other.
+                if below[d] && !above[d] {
+                    wall_above[n] |= 1 << d;
+                } else if above[d] && !below[d] {
+                    wall_below[n] |= 1 << d;
                 }
             }
-            if walls == WallKind::NoSlip && bits != 0 {
-                bits = (1 << D) - 1;
-            }
-            *fixed = bits;
         }
-        NodeConditions { fixed_axes, inflow, full_volume }
+        NodeConditions { wall_below, wall_above, walls, contact, inflow, full_volume }
     }
 
-    /// Zeroes the wall-normal components of a nodal vector (velocity or acceleration).
+    /// True if node `n` is on a wall.
+    #[inline]
+    pub fn on_wall(&self, n: usize) -> bool {
+        (self.wall_below[n] | self.wall_above[n]) != 0
+    }
+
+    /// The wall condition on a nodal velocity (see the module doc).
     #[inline]
     pub fn apply_walls<const D: usize>(&self, n: usize, v: &mut Vector<D>) {
-        let bits = self.fixed_axes[n];
-        if bits != 0 {
-            for d in 0..D {
-                if bits & (1 << d) != 0 {
+        let (below, above) = (self.wall_below[n], self.wall_above[n]);
+        if (below | above) == 0 {
+            return;
+        }
+        let separable = self.contact == Contact::Separable;
+        // Per constrained axis: in contact unless the velocity leaves the solid.
+        let mut touching = false;
+        for d in 0..D {
+            let (b, a) = (below & (1 << d) != 0, above & (1 << d) != 0);
+            if !(b || a) {
+                continue;
+            }
+            let contact = !separable || (b && v[d] <= 0.0) || (a && v[d] >= 0.0);
+            if contact {
+                touching = true;
+                if self.walls == WallKind::Slip {
                     v[d] = 0.0;
                 }
+            }
+        }
+        if touching && self.walls == WallKind::NoSlip {
+            *v = Vector::<D>::zeros();
+        }
+    }
+
+    /// The wall condition on the acceleration `a` of node `n` whose velocity
+    /// is `v` (conditions applied): the velocity `v + a Δt` it leads to is put
+    /// through [`NodeConditions::apply_walls`], and the constrained components
+    /// of `a` become what leads there.
+    #[inline]
+    pub fn apply_walls_to_acceleration<const D: usize>(&self, n: usize, v: &Vector<D>, a: &mut Vector<D>, dt: f64) {
+        if !self.on_wall(n) {
+            return;
+        }
+        let trial = v + *a * dt;
+        let mut held = trial;
+        self.apply_walls(n, &mut held);
+        for d in 0..D {
+            if held[d] != trial[d] {
+                a[d] = (held[d] - v[d]) / dt;
             }
         }
     }
@@ -188,17 +253,50 @@ mod tests {
     #[test]
     fn walls_and_reentrant_corner() {
         let m = l_shape();
-        let nc = NodeConditions::new(&m, WallKind::Slip);
-        let at = |i, j| nc.fixed_axes[m.node_index([i, j])];
-        assert_eq!(at(1, 1), 0b10, "bed of the upper channel: v_y fixed");
-        assert_eq!(at(0, 2), 0b01, "left wall: v_x fixed");
-        assert_eq!(at(0, 1), 0b11, "box corner: both fixed");
-        assert_eq!(at(2, 1), 0b00, "re-entrant corner (the brink): free");
-        assert_eq!(at(2, 0), 0b11, "foot of the drop face");
-        assert_eq!(at(3, 1), 0b00, "interior");
-        let ns = NodeConditions::new(&m, WallKind::NoSlip);
-        assert_eq!(ns.fixed_axes[m.node_index([1, 1])], 0b11);
+        let nc = NodeConditions::new(&m, WallKind::Slip, Contact::Separable);
+        let at = |i, j| (nc.wall_below[m.node_index([i, j])], nc.wall_above[m.node_index([i, j])]);
+        assert_eq!(at(1, 1), (0b10, 0), "bed of the upper channel: solid below");
+        assert_eq!(at(1, 3), (0, 0b10), "ceiling of the upper channel: solid above");
+        assert_eq!(at(0, 2), (0b01, 0), "left wall: solid to the left");
+        assert_eq!(at(0, 1), (0b11, 0), "box corner: both");
+        assert_eq!(at(2, 1), (0, 0), "re-entrant corner (the brink): free");
+        assert_eq!(at(2, 0), (0b11, 0), "foot of the drop face");
+        assert_eq!(at(4, 2), (0, 0b01), "right wall: solid to the right");
+        assert_eq!(at(3, 1), (0, 0), "interior");
         // Full volume: an interior node of a Kuhn mesh touches 6 triangles.
         assert!((nc.full_volume[m.node_index([3, 1])] - 6.0 * 0.5 / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn separable_walls_hold_water_that_presses_and_let_go_of_water_that_leaves() {
+        let m = l_shape();
+        let bed = m.node_index([1, 1]);
+        let corner = m.node_index([0, 1]);
+        let v = |x, y| Vector::<2>::new(x, y);
+        let apply = |nc: &NodeConditions, n, mut u: Vector<2>| {
+            nc.apply_walls(n, &mut u);
+            u
+        };
+        let slip = NodeConditions::new(&m, WallKind::Slip, Contact::Separable);
+        assert_eq!(apply(&slip, bed, v(1.0, -2.0)), v(1.0, 0.0), "into the bed: normal part removed");
+        assert_eq!(apply(&slip, bed, v(1.0, 2.0)), v(1.0, 2.0), "leaving the bed: free");
+        assert_eq!(apply(&slip, corner, v(-1.0, 2.0)), v(0.0, 2.0), "corner: each wall on its own axis");
+        let grip = NodeConditions::new(&m, WallKind::NoSlip, Contact::Separable);
+        assert_eq!(apply(&grip, bed, v(1.0, 0.0)), v(0.0, 0.0), "touching a no-slip wall: held");
+        assert_eq!(apply(&grip, bed, v(1.0, 0.5)), v(1.0, 0.5), "leaving a no-slip wall: free");
+        let glue = NodeConditions::new(&m, WallKind::Slip, Contact::Bilateral);
+        assert_eq!(apply(&glue, bed, v(1.0, 2.0)), v(1.0, 0.0), "bilateral: held both ways");
+        // Accelerations through the velocity they lead to: at rest on the bed
+        // under gravity the bed holds; moving away, gravity may slow it.
+        let dt = 0.01;
+        let mut a = v(0.5, -9.81);
+        slip.apply_walls_to_acceleration(bed, &v(0.0, 0.0), &mut a, dt);
+        assert_eq!(a, v(0.5, 0.0));
+        let mut a = v(0.5, -9.81);
+        slip.apply_walls_to_acceleration(bed, &v(0.0, 1.0), &mut a, dt);
+        assert_eq!(a, v(0.5, -9.81), "still leaving after the step");
+        let mut a = v(0.0, -9.81);
+        slip.apply_walls_to_acceleration(bed, &v(0.0, 0.05), &mut a, dt);
+        assert!((0.05 + a[1] * dt).abs() < 1e-15, "would reach the bed: stopped on it, a = {a:?}");
     }
 }
