@@ -107,7 +107,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(bar) = &observer.bar {
         bar.finish_and_clear();
     }
-    let report = result?;
+    // A run that failed still writes what it measured, then reports the error.
+    let (report, failure) = match result {
+        Ok(report) => (report, None),
+        Err(mpflow_solver::RunError { error, report: Some(report) }) => (*report, Some(error)),
+        Err(e) => return Err(e.into()),
+    };
     if let Some(e) = observer.error.take() {
         return Err(e).context("writing snapshots");
     }
@@ -124,7 +129,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if !args.quiet {
         print_summary(&report);
     }
-    Ok(())
+    match failure {
+        None => Ok(()),
+        Some(e) => Err(anyhow::Error::new(e).context(match &args.report {
+            Some(p) => format!("the run stopped; what it measured is in {}", p.display()),
+            None => "the run stopped".to_string(),
+        })),
+    }
 }
 
 fn print_summary(r: &Report) {

@@ -91,3 +91,27 @@ fn presets_run_by_name() {
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[test]
+fn a_failed_run_writes_its_report_and_exits_non_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let out = mpflow()
+        .args(["run", &case("dam-break"), "--quiet", "--threads", "1"])
+        .args(["--set", "time.courant=2.0", "--set", "time.end=0.05", "--set", "output.series_interval=0"])
+        .arg("--report")
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "an unstable run must not exit 0");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("unstable at step") && stderr.contains(&*report.to_string_lossy()), "{stderr}");
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let failure = &r["failure"];
+    assert_eq!(failure["kind"], "unstable", "{failure}");
+    let step = failure["step"].as_u64().unwrap();
+    assert_eq!(r["steps"].as_u64(), Some(step));
+    // Every step up to the failure is in the series (sampled every step).
+    let front = r["series"]["front_x"].as_array().unwrap();
+    assert_eq!(front.len() as u64, step, "one sample per step before the failing one");
+}

@@ -51,5 +51,7 @@ mod step_tests;
 pub use crate::core::timing::{Stage, StageTimes};
 pub use crate::core::Simulation;
 pub use error::{SceneError, SolverError};
-pub use run::{run, run_simulation, Metric, Observer, Progress, Report, SectionSample, Silent, Snapshot};
+pub use run::{
+    run, run_simulation, FailureReport, Metric, Observer, Progress, Report, RunError, SectionSample, Silent, Snapshot,
+};
 pub use spec::{plan, Plan, Scene};

@@ -186,17 +186,29 @@ fn dam_break_front_stays_behind_ritter_and_3d_matches_2d() {
 }
 
 #[test]
-fn courant_two_is_caught_as_unstable() {
+fn courant_two_is_caught_as_unstable_and_reports_what_it_measured() {
     // Released from zero stress, so every mode is excited.
     let scene = column(2, 0.01, "zero", 0.05).with_overrides(&["time.courant=2.0"]).unwrap();
     let err = mpflow_solver::run(&scene, &mut Silent, &AtomicBool::new(false)).unwrap_err();
     println!("{err}");
-    assert!(matches!(err, SolverError::Unstable { .. }), "{err}");
+    let SolverError::Unstable { step, time, .. } = err.error else { panic!("{err}") };
+    // The report of the failed run: the error, where it stopped, the series up to then.
+    let r = err.report.expect("a failed run keeps its report");
+    let f = r.failure.as_ref().expect("the report says it failed");
+    assert_eq!((f.kind.as_str(), f.step, f.time), ("unstable", step, time));
+    assert!(f.error.contains("stability.") && f.error == err.error.to_string(), "{}", f.error);
+    assert_eq!((r.steps, r.end_time), (step, time));
+    let series = &r.series["bottom_pressure"];
+    assert!(series.len() > 1 && series.last().unwrap()[0] <= time, "{} samples", series.len());
+    assert!(series.windows(2).all(|w| w[0][0] < w[1][0]));
+    let text = serde_json::to_string(&*r).unwrap();
+    assert!(text.contains("\"failure\""), "the JSON report names the failure");
 }
 
 #[test]
 fn cancel_flag_stops_the_run() {
     let scene = column(2, 0.01, "hydrostatic", 0.2);
     let err = mpflow_solver::run(&scene, &mut Silent, &AtomicBool::new(true)).unwrap_err();
-    assert!(matches!(err, SolverError::Cancelled { .. }));
+    assert!(matches!(err.error, SolverError::Cancelled { .. }));
+    assert_eq!(err.report.and_then(|r| r.failure).map(|f| f.kind), Some("cancelled".to_string()));
 }

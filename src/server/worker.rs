@@ -109,7 +109,7 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
                         Ok(path) => Outcome::Done { report: Box::new(report), path },
                         Err(e) => Outcome::Storage(format!("storing the result: {e}")),
                     },
-                    Err(e) => Outcome::Solver(e),
+                    Err(e) => Outcome::Solver(e.error),
                 }
             });
             match task.await {

@@ -41,7 +41,7 @@ pub fn run_scene(scene: &Scene, threads: Option<usize>) -> anyhow::Result<Result
         b = b.num_threads(n);
     }
     let pool = b.build()?;
-    Ok(pool.install(|| mpflow_solver::run(scene, &mut Silent, &AtomicBool::new(false))))
+    Ok(pool.install(|| mpflow_solver::run(scene, &mut Silent, &AtomicBool::new(false))).map_err(|e| e.error))
 }
 
 /// Writes `text` to `path`, creating parent folders.

@@ -26,13 +26,39 @@ use crate::spec::Scene;
 use measure::{Frame, Measure};
 pub use observer::{Observer, Progress, Silent, Snapshot};
 use recorder::Recorder;
-pub use report::{Metric, Report, SectionSample};
+pub use report::{FailureReport, Metric, Report, SectionSample};
+
+/// A run that did not produce a full report: the solver's error, and the
+/// report of what was measured up to the failure when the run had started
+/// (a scene refused before the first step has none).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{error}")]
+pub struct RunError {
+    /// Why the run stopped.
+    pub error: SolverError,
+    /// Everything measured up to then, with [`Report::failure`] set.
+    pub report: Option<Box<Report>>,
+}
+
+impl From<SolverError> for RunError {
+    fn from(error: SolverError) -> Self {
+        RunError { error, report: None }
+    }
+}
+
+impl From<crate::error::SceneError> for RunError {
+    fn from(e: crate::error::SceneError) -> Self {
+        SolverError::from(e).into()
+    }
+}
 
 /// Runs a scene to its end time in the dimension it asks for.
 ///
 /// `observer` receives progress, section samples and snapshots as they
 /// happen; `cancel` is checked every step. Runs on the current rayon pool.
-pub fn run(scene: &Scene, observer: &mut dyn Observer, cancel: &AtomicBool) -> Result<Report, SolverError> {
+/// A run that goes unstable or is cancelled returns the report of what it
+/// measured up to then inside the error.
+pub fn run(scene: &Scene, observer: &mut dyn Observer, cancel: &AtomicBool) -> Result<Report, RunError> {
     match scene.dimension {
         2 => run_simulation(scene, &mut Simulation::<2>::from_scene(scene)?, observer, cancel),
         3 => run_simulation(scene, &mut Simulation::<3>::from_scene(scene)?, observer, cancel),
@@ -59,7 +85,7 @@ pub fn run_simulation<const D: usize>(
     sim: &mut Simulation<D>,
     observer: &mut dyn Observer,
     cancel: &AtomicBool,
-) -> Result<Report, SolverError> {
+) -> Result<Report, RunError> {
     let end = scene.time.end;
     let eps = 1e-9 * end;
     let frame = Frame::of::<D>(scene);
@@ -105,11 +131,28 @@ pub fn run_simulation<const D: usize>(
             stopped_early = true;
             break;
         }
-        if cancel.load(Ordering::Relaxed) {
-            return Err(SolverError::Cancelled { step: sim.steps(), time: sim.time() });
-        }
         let stop_at = events.get(next_event).map_or(end, |e| e.0.min(end));
-        sim.step_by(landing_step(sim.stable_dt().0, stop_at - sim.time()))?;
+        let stepped = if cancel.load(Ordering::Relaxed) {
+            Err(SolverError::Cancelled { step: sim.steps(), time: sim.time() })
+        } else {
+            sim.step_by(landing_step(sim.stable_dt().0, stop_at - sim.time()))
+        };
+        if let Err(error) = stepped {
+            let wall = start.elapsed().as_secs_f64();
+            observer.progress(&Progress::of(sim, end, wall));
+            let mut report = recorder.report(&Measure { scene, sim, frame: &frame }, wall, false);
+            report.failure = Some(FailureReport {
+                kind: match error {
+                    SolverError::Cancelled { .. } => "cancelled",
+                    _ => "unstable",
+                }
+                .into(),
+                error: error.to_string(),
+                step: sim.steps(),
+                time: sim.time(),
+            });
+            return Err(RunError { error, report: Some(Box::new(report)) });
+        }
         recorder.record_step(sim);
         let wall = start.elapsed().as_secs_f64();
         if wall - last_progress >= 0.2 {

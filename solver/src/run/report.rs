@@ -179,6 +179,23 @@ pub struct Report {
     /// True when `time.max_steps` ended the run before `time.end`.
     #[serde(default)]
     pub stopped_early: bool,
+    /// Why the run stopped before its end, when it failed or was cancelled:
+    /// the report then holds what was measured up to that step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<FailureReport>,
+}
+
+/// How a run that did not reach its end stopped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailureReport {
+    /// `unstable` or `cancelled`.
+    pub kind: String,
+    /// The solver's message, naming the step, time, point and cause.
+    pub error: String,
+    /// Step at which the run stopped.
+    pub step: u64,
+    /// Simulated time at which it stopped (s).
+    pub time: f64,
 }
 
 /// Mesh figures of the report.
