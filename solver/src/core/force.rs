@@ -130,6 +130,52 @@ pub fn internal_force<const D: usize>(
     });
 }
 
+/// Cut elements (a solid's surface runs through them, so only part of their
+/// volume can hold water) are integrated at their points even when filled:
+/// the force [`internal_force`] gave such an element with the element volume
+/// is corrected to the weight of its points, `Σ V_p`, added into `a`'s force
+/// buffer. The element stays filled for the smoothing. Nothing to do without
+/// solids (`cut` empty) or without mixed integration.
+pub fn cut_element_correction<const D: usize>(
+    mesh: &GridMesh<D>,
+    water: &Water,
+    rule: &IntegrationRule,
+    elems: &Elements,
+    velocity: &[Vector<D>],
+    cut: &[u32],
+    a: &mut Accum<D>,
+) {
+    if !rule.mixed {
+        return;
+    }
+    let (inv_h, ns) = (1.0 / mesh.h, simplices_per_cell(D));
+    let mut touched = Span::EMPTY;
+    for &e in cut {
+        let e = e as usize;
+        let vol = elems.volume[e];
+        if vol <= 0.0 || !elems.filled[e] {
+            continue;
+        }
+        let nodes = mesh.element_nodes(e);
+        let p = water.pressure(elems.mass[e] / vol);
+        let a_w = (vol - rule.element_volume) * inv_h;
+        let f = mesh.with_simplex_perm(e % ns, |perm| {
+            if water.mu > 0.0 {
+                let v: [Vector<D>; MAX_NODES] =
+                    std::array::from_fn(|j| if j <= D { velocity[nodes[j]] } else { Vector::<D>::zeros() });
+                element_force(water.mu, perm, inv_h, a_w, p, Some(&v))
+            } else {
+                element_force(water.mu, perm, inv_h, a_w, p, None)
+            }
+        });
+        for j in 0..=D {
+            a.force[nodes[j]] += f[j];
+        }
+        touched.cover(e, e);
+    }
+    a.force_nodes = a.force_nodes.union(Span::nodes_of(touched, mesh));
+}
+
 /// The elements of `block` that hold points lie in the returned span: it is
 /// `block` without the empty slots at its ends.
 fn occupied(volume: &[f64], block: std::ops::Range<usize>) -> Span {

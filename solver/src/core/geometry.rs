@@ -13,7 +13,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::core::mesh::{CellKind, GridMesh, Vector};
+use crate::core::mesh::{simplices_per_cell, CellKind, GridMesh, Vector};
+use crate::core::solids::Shape;
 
 /// A face of the domain's bounding directions: x−, x+, y−, y+, z−, z+.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -85,6 +86,45 @@ pub struct GeometryInput<const D: usize> {
     pub inflows: Vec<Opening<D>>,
     /// Outflow openings, in scene order.
     pub outflows: Vec<Opening<D>>,
+    /// Solids taken out of the domain, in scene order.
+    pub solids: Vec<Shape>,
+    /// How the solids' walls are represented on the grid.
+    pub solid_method: SolidMethod,
+}
+
+/// How a solid's walls are represented on the grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolidMethod {
+    /// Cells wholly inside a solid leave the mesh; cells the surface cuts
+    /// stay, hold water on their open part only, and the nodes near the
+    /// surface take the wall condition with the surface's own normal
+    /// ([`crate::core::boundary::solids`]).
+    Normal,
+    /// Cells whose centre is inside a solid leave the mesh, the others stay
+    /// whole: the surface becomes a staircase of grid faces with the
+    /// ordinary axis walls (for comparison only).
+    Staircase,
+}
+
+/// What the solids did to the grid.
+#[derive(Debug, Clone, Default)]
+pub struct Carving {
+    /// Per cell: taken out by a solid whose wall is its own (empty without
+    /// solids, false for [`SolidMethod::Staircase`], whose cells simply
+    /// leave the mesh).
+    pub carved: Vec<bool>,
+    /// Per cell: cut by a solid's surface (empty without solids).
+    pub cut: Vec<bool>,
+    /// Cut elements and the share of their volume outside every solid.
+    pub fractions: Vec<(u32, f64)>,
+}
+
+impl Carving {
+    /// Whether cell `c` was taken out by a solid.
+    pub fn is_carved(&self, c: usize) -> bool {
+        self.carved.get(c).copied().unwrap_or(false)
+    }
 }
 
 /// Which kind of opening an error is about.
@@ -189,6 +229,10 @@ pub struct Geometry<const D: usize> {
     pub outflows: Vec<Layer<D>>,
     /// Box bounds that were moved to the grid.
     pub snapped: Vec<Snap>,
+    /// The solids of the input.
+    pub solids: Vec<Shape>,
+    /// What they did to the grid.
+    pub carving: Carving,
 }
 
 impl<const D: usize> Geometry<D> {
@@ -238,6 +282,7 @@ impl<const D: usize> Geometry<D> {
                 }
             });
         }
+        let carving = carve(&mut mesh, &input.solids, input.solid_method);
         let mut inflows = Vec::new();
         for (i, o) in input.inflows.iter().enumerate() {
             inflows.push(mark_layer(&mut mesh, (OpeningKind::Inflow, i), o, CellKind::Inflow(i as u16))?);
@@ -247,8 +292,68 @@ impl<const D: usize> Geometry<D> {
             outflows.push(mark_layer(&mut mesh, (OpeningKind::Outflow, i), o, CellKind::Outflow(i as u16))?);
         }
         fill_outflow_corners(&mut mesh);
-        Ok(Geometry { mesh, inflows, outflows, snapped })
+        Ok(Geometry { mesh, inflows, outflows, snapped, solids: input.solids.clone(), carving })
     }
+}
+
+/// Samples per axis of a cell the surface may cut, for the open share of its elements.
+const SAMPLES: usize = 8;
+
+/// Takes the solids out of the domain cells: a cell wholly inside a solid
+/// becomes absent; a cell the surface cuts stays, and the share of each of
+/// its elements outside every solid is measured on a regular grid of
+/// `SAMPLES`^D points (with [`SolidMethod::Staircase`] the cell's centre
+/// decides instead). A cell whose centre lies farther from every surface
+/// than half its diagonal is decided by its centre alone.
+fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: SolidMethod) -> Carving {
+    if solids.is_empty() {
+        return Carving::default();
+    }
+    let (h, nc, ns) = (mesh.h, mesh.cell_count(), simplices_per_cell(D));
+    let mut carving = Carving { carved: vec![false; nc], cut: vec![false; nc], fractions: Vec::new() };
+    let half_diagonal = 0.5 * h * (D as f64).sqrt() * (1.0 + 1e-9);
+    let inside = |x: &Vector<D>| solids.iter().any(|s| s.contains(x));
+    let mut counts = vec![(0usize, 0usize); ns];
+    for c in 0..nc {
+        if mesh.kind(c) != CellKind::Domain {
+            continue;
+        }
+        let centre = mesh.cell_min(c).add_scalar(0.5 * h);
+        let nearest = solids.iter().map(|s| s.project(&centre).distance).fold(f64::INFINITY, f64::min);
+        if method == SolidMethod::Staircase || nearest.abs() > half_diagonal {
+            if nearest < 0.0 {
+                mesh.set_kind(c, CellKind::Absent);
+                // A staircase keeps the axis walls of the grid faces.
+                carving.carved[c] = method == SolidMethod::Normal;
+            }
+            continue;
+        }
+        counts.fill((0, 0));
+        let origin = mesh.cell_min(c);
+        let mut open = 0;
+        for k in 0..SAMPLES.pow(D as u32) {
+            let x = Vector::<D>::from_fn(|d, _| {
+                let i = (k / SAMPLES.pow(d as u32)) % SAMPLES;
+                origin[d] + (i as f64 + 0.5) / SAMPLES as f64 * h
+            });
+            let e = mesh.locate(&x).map_or(c * ns, |l| l.elem) - c * ns;
+            counts[e].1 += 1;
+            if !inside(&x) {
+                counts[e].0 += 1;
+                open += 1;
+            }
+        }
+        if open == 0 {
+            mesh.set_kind(c, CellKind::Absent);
+            carving.carved[c] = true;
+        } else if open < SAMPLES.pow(D as u32) {
+            carving.cut[c] = true;
+            for (s, &(o, n)) in counts.iter().enumerate() {
+                carving.fractions.push(((c * ns + s) as u32, if n > 0 { o as f64 / n as f64 } else { 1.0 }));
+            }
+        }
+    }
+    carving
 }
 
 fn rel<const D: usize>(ijk: [i64; D], gmin: &[i64; D]) -> [i64; D] {
@@ -402,6 +507,8 @@ mod tests {
                 o(Face::Right, v(0.75, -0.07, 0.0), v(0.75, 0.21, t)),
                 o(Face::Bottom, v(0.6, -0.07, 0.0), v(0.75, -0.07, t)),
             ],
+            solids: Vec::new(),
+            solid_method: SolidMethod::Normal,
         }
     }
 

@@ -37,6 +37,7 @@ pub mod point_pass;
 pub mod remap;
 pub mod seeding;
 pub mod simulation;
+pub mod solids;
 pub mod strain;
 pub mod timestep;
 pub mod timing;

@@ -20,6 +20,7 @@
 use rayon::prelude::*;
 
 use crate::core::boundary::walls::{destination, Destination};
+use crate::core::boundary::SolidWalls;
 use crate::core::fields::{Accum, ElemSum, Elements, NodeSum, Span};
 use crate::core::locations::{locate, Locations};
 use crate::core::mapping::scatter_point;
@@ -102,6 +103,8 @@ pub struct PointPassInputs<'a, const D: usize> {
     pub smooth_pressure: bool,
     /// Fill ratio under which a point of a partly filled element is on the free surface.
     pub free_surface_fill: f64,
+    /// The solids' walls, if there are solids: points that entered one are put back on it.
+    pub solids: Option<&'a SolidWalls<D>>,
     /// Time step.
     pub dt: f64,
 }
@@ -175,6 +178,18 @@ pub fn point_pass<const D: usize>(
                 // returned), and the node and element fields of `inp` cover
                 // the mesh (the `covers` checks above).
                 let any_flagged = unsafe { move_block(inp, block, &mut st) };
+                if let Some(solids) = inp.solids {
+                    let b = b.clone();
+                    keep_out_of_solids(
+                        mesh,
+                        solids,
+                        &mut x[b.clone()],
+                        &mut elem[b.clone()],
+                        &mut weights[b.clone()],
+                        &flags[b],
+                        &mut st,
+                    );
+                }
                 let moved = Moved {
                     elem: &elem[b.clone()],
                     weights: &weights[b.clone()],
@@ -373,6 +388,43 @@ fn settle_block<const D: usize>(
             *flag = 0;
             *le = loc.elem as u32;
             lw[..=D].copy_from_slice(&loc.weights[..=D]);
+        }
+    }
+}
+
+/// After [`move_block`] (scenes with solids only): every point of the block
+/// that stays and entered a solid is put back on its surface
+/// ([`SolidWalls::keep_out`]) and located again; counted with the projected
+/// points.
+#[cold]
+#[inline(never)]
+fn keep_out_of_solids<const D: usize>(
+    mesh: &GridMesh<D>,
+    solids: &SolidWalls<D>,
+    x: &mut [Vector<D>],
+    elem: &mut [u32],
+    weights: &mut [[f64; MAX_NODES]],
+    flags: &[u8],
+    st: &mut PassStats,
+) {
+    let points = x.iter_mut().zip(elem.iter_mut().zip(weights.iter_mut()));
+    for ((x, (le, lw)), &flag) in points.zip(flags) {
+        if flag != 0 {
+            continue;
+        }
+        let e = *le as usize;
+        let nodes = mesh.element_nodes(e);
+        let before = *x;
+        if solids.keep_out(e, &nodes, lw, x) {
+            match mesh.locate_in_domain(x) {
+                Some(loc) => {
+                    *le = loc.elem as u32;
+                    lw[..=D].copy_from_slice(&loc.weights[..=D]);
+                    st.projected += 1;
+                }
+                // The surface point is not in the domain: the point stays.
+                None => *x = before,
+            }
         }
     }
 }

@@ -23,6 +23,8 @@ use crate::core::Simulation;
 pub(crate) struct Events {
     /// Points put back on a wall after cutting a re-entrant corner.
     pub projected: usize,
+    /// Points put back on a solid's surface.
+    pub kept_out: usize,
     /// Points whose density the cavitation clamp raised.
     pub clamped: usize,
     /// Points whose compression the free-surface rule dropped.
@@ -71,7 +73,13 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         }
         u
     };
-    let u0: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv[nd], t0)).collect();
+    let mut u0: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv[nd], t0)).collect();
+    let solids = &sim.bounds.solids;
+    solids.apply_to_velocities(nc, &m, &mut u0);
+    let mut cut = vec![false; ne];
+    for &e in &solids.cut_elements {
+        cut[e as usize] = true;
+    }
 
     // Which elements are filled (Gauss-integrated, smoothed, no free surface).
     let opt = &sim.options;
@@ -100,7 +108,8 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         for d in 0..D {
             sigma[(d, d)] -= pressure;
         }
-        let w = if opt.mixed && filled[e] { sim.rule.element_volume } else { ev_vol[e] };
+        // Cut elements are integrated at their points, filled or not.
+        let w = if opt.mixed && filled[e] && !cut[e] { sim.rule.element_volume } else { ev_vol[e] };
         for j in 0..=D {
             force[nodes[j]] -= sigma * grads[j] * w;
         }
@@ -113,7 +122,7 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
     }
 
     // Nodal accelerations with the walls and the inflow history.
-    let accel: Vec<Vector<D>> = (0..nn)
+    let mut accel: Vec<Vector<D>> = (0..nn)
         .map(|nd| {
             let mut a = if m[nd] > 0.0 { force[nd] / m[nd] + sim.gravity } else { Vector::<D>::zeros() };
             nc.apply_walls_to_acceleration(nd, &u0[nd], &mut a, dt);
@@ -123,6 +132,8 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
             a
         })
         .collect();
+    solids.apply_to_accelerations(nc, &m, &u0, &mut accel, dt);
+    sim.bounds.friction.apply(nc, &m, &vol, &u0, &mut accel, dt);
 
     // Point velocities, then the classical MUSL remap of the updated momentum.
     let mut mv1 = vec![Vector::<D>::zeros(); nn];
@@ -134,7 +145,8 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
             mv1[l.nodes[j]] += p.v[i] * (p.mass[i] * l.weights[j]);
         }
     }
-    let u1: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv1[nd], t1)).collect();
+    let mut u1: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv1[nd], t1)).collect();
+    solids.apply_to_velocities(nc, &m, &mut u1);
 
     // Volumetric strain increments, smoothed over the filled elements.
     let mut strain = vec![0.0; ne];
@@ -196,6 +208,18 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
             Destination::Outflow(o) => flags[i] = o as u8 + 1,
             Destination::Escaped => panic!("point {i} left the mesh in the reference step"),
         }
+        // A point that entered a solid is put back on its surface.
+        if flags[i] == 0 && !solids.is_empty() {
+            let at = mesh.locate(&to).expect("inside the grid");
+            let before = to;
+            if solids.keep_out(at.elem, &at.nodes, &at.weights, &mut to) {
+                if mesh.locate_in_domain(&to).is_some() {
+                    ev.kept_out += 1;
+                } else {
+                    to = before;
+                }
+            }
+        }
         p.x[i] = to;
     }
 
@@ -204,8 +228,9 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
     ev.removed = removed.len();
     p.swap_remove_sorted(&removed);
     let before = p.len();
+    let cell_volume = |c: usize| (0..ns).map(|s| ev_vol[c * ns + s]).sum();
     for inflow in &mut sim.bounds.inflows.clone() {
-        inflow.advance(&mut p, t1, dt);
+        inflow.advance(&mut p, t1, dt, mesh, cell_volume);
     }
     ev.created = p.len() - before;
     let every = opt.sort_interval as u64;

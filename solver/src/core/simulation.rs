@@ -7,7 +7,7 @@
 
 use crate::core::boundary::Boundaries;
 use crate::core::fields::{Accum, Elements, Grid};
-use crate::core::force::{classify, internal_force, IntegrationRule};
+use crate::core::force::{classify, cut_element_correction, internal_force, IntegrationRule};
 use crate::core::geometry::Geometry;
 use crate::core::locations::Locations;
 use crate::core::mapping::{map_new_points, map_to_grid, reduce_mapping};
@@ -303,6 +303,9 @@ impl<const D: usize> Simulation<D> {
         let (nodes, inflows) = (&bounds.nodes, &bounds.inflows);
         let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t0));
         reduce_mapping(acc, grid, elems, velocity);
+        if !bounds.solids.is_empty() {
+            bounds.solids.apply_to_velocities(nodes, &grid.mass, &mut grid.velocity);
+        }
         let fill = self.options.free_surface_fill;
         classify(mesh, &self.rule, &self.outlet, &grid.volume, &nodes.full_volume, fill, elems);
     }
@@ -310,7 +313,12 @@ impl<const D: usize> Simulation<D> {
     /// Internal force with mixed integration, into the force buffers.
     #[inline(never)]
     fn internal_force(&mut self) {
-        internal_force(&self.geo.mesh, &self.water, &self.rule, &self.elems, &self.grid.velocity, &mut self.acc);
+        let (mesh, velocity) = (&self.geo.mesh, &self.grid.velocity);
+        internal_force(mesh, &self.water, &self.rule, &self.elems, velocity, &mut self.acc);
+        let cut = &self.bounds.solids.cut_elements;
+        if !cut.is_empty() {
+            cut_element_correction(mesh, &self.water, &self.rule, &self.elems, velocity, cut, &mut self.acc[0]);
+        }
     }
 
     /// Outflow tractions, then `a = F/M + g` with the walls (on the velocity
@@ -329,6 +337,13 @@ impl<const D: usize> Simulation<D> {
         let inflows = &bounds.inflows;
         let inflow_a = |i: usize| (inflows[i].velocity(t1) - inflows[i].velocity(t0)) / dt;
         nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, dt, inflow_a);
+        if !bounds.solids.is_empty() {
+            bounds.solids.apply_to_accelerations(&bounds.nodes, &grid.mass, &grid.velocity, &mut grid.accel, dt);
+        }
+        if !bounds.friction.is_empty() {
+            let (mass, volume) = (&grid.mass, &grid.volume);
+            bounds.friction.apply(&bounds.nodes, mass, volume, &grid.velocity, &mut grid.accel, dt);
+        }
     }
 
     /// The momentum the points map back once their velocities are updated,
@@ -338,6 +353,10 @@ impl<const D: usize> Simulation<D> {
         let (nodes, inflows) = (&self.bounds.nodes, &self.bounds.inflows);
         let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t1));
         remap_momentum(&self.geo.mesh, &self.elems, dt, &mut self.acc, &mut self.grid, velocity);
+        let solids = &self.bounds.solids;
+        if !solids.is_empty() {
+            solids.apply_to_velocities(nodes, &self.grid.mass, &mut self.grid.velocity);
+        }
     }
 
     /// Volumetric strain increments, smoothed, and the element densities.
@@ -369,6 +388,7 @@ impl<const D: usize> Simulation<D> {
             elems: &self.elems,
             smooth_pressure: self.options.pressure_smoothing,
             free_surface_fill: self.options.free_surface_fill,
+            solids: (!self.bounds.solids.is_empty()).then_some(&self.bounds.solids),
             dt,
         };
         let pass = point_pass(&inputs, &mut self.particles, &mut self.locs, &mut self.flags, &mut self.acc);
@@ -402,8 +422,10 @@ impl<const D: usize> Simulation<D> {
     #[inline(never)]
     fn add_inflow_batches(&mut self, t1: f64, dt: f64) {
         let before = self.particles.len();
+        let (mesh, ev, ns) = (&self.geo.mesh, &self.elems.volume, simplices_per_cell(D));
+        let cell_volume = |c: usize| ev[c * ns..(c + 1) * ns].iter().sum();
         for inflow in &mut self.bounds.inflows {
-            inflow.advance(&mut self.particles, t1, dt);
+            inflow.advance(&mut self.particles, t1, dt, mesh, cell_volume);
         }
         if self.particles.len() != before {
             map_new_points(&self.geo.mesh, &self.particles, before, &mut self.locs, &mut self.acc[0]);

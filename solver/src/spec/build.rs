@@ -4,17 +4,20 @@
 //! This is the one place where scene fields meet core types; errors from the
 //! core are given back the names of the scene fields they are about.
 
-use crate::core::boundary::{Boundaries, Hydrograph, Inflow, NodeConditions, Outflow, OutflowInput};
+use crate::core::boundary::{
+    Boundaries, Friction, Hydrograph, Inflow, NodeConditions, Outflow, OutflowInput, SolidWalls, WallFriction,
+};
 use crate::core::geometry::{DomainBox, Geometry, GeometryError, GeometryInput, Opening, OpeningKind, Snap};
 use crate::core::mesh::{simplices_per_cell, Vector};
 use crate::core::monitor::Limits;
 use crate::core::particles::Particles;
 use crate::core::seeding::seed_box;
+use crate::core::solids::{Polygon, Shape, Surface};
 use crate::core::timestep::TimeStepper;
 use crate::core::water::Water;
 use crate::core::{Options, Setup, Simulation};
 use crate::error::{SceneError, SolverError};
-use crate::spec::{InflowSpec, MaterialSpec, Scene};
+use crate::spec::{FrictionSpec, InflowSpec, MaterialSpec, Scene, SolidSpec};
 
 /// Converts a scene vector to run dimension, padding a missing z with `z`.
 pub fn to_vector<const D: usize>(v: &[f64], z: f64) -> Vector<D> {
@@ -31,7 +34,47 @@ pub fn water(m: &MaterialSpec) -> Water {
     Water::new(m.density, m.bulk_modulus, m.viscosity, m.cavitation_pressure)
 }
 
-/// The domain boxes and openings of the scene in run coordinates.
+/// A scene's friction as the core's law.
+pub fn friction(f: &FrictionSpec) -> Option<Friction> {
+    match (f.manning, f.roughness) {
+        (Some(n), _) => Some(Friction::Manning(n)),
+        (None, Some(k)) => Some(Friction::Roughness(k)),
+        (None, None) => None,
+    }
+}
+
+/// The shape of solid `i` of the scene in `D` dimensions; an STL file is
+/// read here (relative to the scene's folder).
+pub fn solid_shape<const D: usize>(scene: &Scene, i: usize, spec: &SolidSpec) -> Result<Shape, SceneError> {
+    let field = |k: &str| format!("solids[{i}].{k}");
+    let bad = |k: &str, value: String, allowed: String| SceneError::Invalid { field: field(k), value, allowed };
+    if let Some(path) = &spec.stl {
+        let Some(dir) = &scene.base_dir else {
+            return Err(bad("stl", path.clone(), "an STL file next to a scene file".into()));
+        };
+        let full = dir.join(path);
+        let mesh = std::fs::File::open(&full)
+            .and_then(|mut f| stl_io::read_stl(&mut f))
+            .map_err(|e| bad("stl", path.clone(), format!("a readable STL file ({}: {e})", full.display())))?;
+        let vertices = mesh.vertices.iter().map(|v| [v[0] as f64, v[1] as f64, v[2] as f64]).collect();
+        let triangles = mesh.faces.iter().map(|t| t.vertices.map(|k| k as u32)).collect();
+        return Surface::new(vertices, triangles)
+            .map(Shape::Surface)
+            .map_err(|e| bad("stl", path.clone(), format!("a closed, consistently oriented surface ({e})")));
+    }
+    let vertices: Vec<[f64; 2]> = spec.polygon.iter().map(|v| [v[0], v[1]]).collect();
+    let poly = Polygon::new(&vertices)
+        .map_err(|e| bad("polygon", format!("{:?}", spec.polygon), format!("a simple polygon ({e})")))?;
+    match (&spec.extrude, D) {
+        (Some(e), 3) => Surface::prism(&poly, e.axis.index(), e.from, e.to)
+            .map(Shape::Surface)
+            .map_err(|err| bad("extrude", format!("{e:?}"), format!("a prism that can be built ({err})"))),
+        _ => Ok(Shape::Polygon(poly)),
+    }
+}
+
+/// The domain boxes and openings of the scene in run coordinates, without
+/// its solids.
 pub fn geometry_input<const D: usize>(scene: &Scene) -> GeometryInput<D> {
     let t = scene.thickness();
     let boxes = scene
@@ -52,12 +95,38 @@ pub fn geometry_input<const D: usize>(scene: &Scene) -> GeometryInput<D> {
         boxes,
         inflows: scene.inflow.iter().map(|o| opening(o.face, &o.min, &o.max)).collect(),
         outflows: scene.outflow.iter().map(|o| opening(o.face, &o.min, &o.max)).collect(),
+        solids: Vec::new(),
+        solid_method: scene.boundary.solid_method,
     }
 }
 
-/// The scene's geometry, with the field at fault named on error.
+/// The scene's geometry with its solids, with the field at fault named on error.
 pub fn geometry<const D: usize>(scene: &Scene) -> Result<Geometry<D>, SceneError> {
-    Geometry::build(&geometry_input::<D>(scene)).map_err(geometry_error)
+    let mut input = geometry_input::<D>(scene);
+    for (i, s) in scene.solids.iter().enumerate() {
+        input.solids.push(solid_shape::<D>(scene, i, s)?);
+    }
+    // A solid whose bounds miss the domain's is outside it.
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for b in &input.boxes {
+        for d in 0..D {
+            lo[d] = lo[d].min(b.lo[d]);
+            hi[d] = hi[d].max(b.hi[d]);
+        }
+    }
+    for (i, shape) in input.solids.iter().enumerate() {
+        let (slo, shi) = shape.bounds();
+        if (0..D).any(|d| slo[d] >= hi[d] || shi[d] <= lo[d]) {
+            let k = if scene.solids[i].stl.is_some() { "stl" } else { "polygon" };
+            return Err(SceneError::Invalid {
+                field: format!("solids[{i}].{k}"),
+                value: format!("a shape within {slo:?}..{shi:?}"),
+                allowed: "a solid that overlaps the domain".into(),
+            });
+        }
+    }
+    let geo = Geometry::build(&input).map_err(geometry_error)?;
+    Ok(geo)
 }
 
 /// A core geometry error as the scene field it is about.
@@ -108,6 +177,9 @@ fn hydrograph(spec: &InflowSpec) -> Hydrograph {
     }
 }
 
+/// Time constant of the depth filter of a discharge inflow (s).
+pub const DISCHARGE_FOLLOW_TIME: f64 = 0.05;
+
 /// Everything the core needs to run `scene` in `D` dimensions.
 pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
     scene.validate()?;
@@ -130,7 +202,15 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         .inflow
         .iter()
         .zip(&geometry.inflows)
-        .map(|(s, layer)| Inflow::new(layer, hydrograph(s), s.stress, mesh, &water, g, ppe))
+        .map(|(s, layer)| match s.discharge {
+            Some(q) => {
+                let width = if D == 3 { layer.hi[2] - layer.lo[2] } else { 1.0 };
+                let critical = ((q / width).powi(2) / g).cbrt();
+                let least = s.min_depth.unwrap_or(critical).min(layer.hi[1] - layer.lo[1]);
+                Inflow::with_discharge(layer, q, least, DISCHARGE_FOLLOW_TIME, s.stress, mesh, &water, g, ppe)
+            }
+            None => Inflow::new(layer, hydrograph(s), s.stress, mesh, &water, g, ppe),
+        })
         .collect();
     let outflows = scene
         .outflow
@@ -141,8 +221,28 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
             Outflow::new(&input, layer, mesh)
         })
         .collect();
-    let nodes = NodeConditions::new(mesh, scene.boundary.walls, scene.boundary.contact);
-    let boundaries = Boundaries { nodes, inflows, outflows };
+    let b = &scene.boundary;
+    let nodes = NodeConditions::with_carving(mesh, &geometry.carving, b.walls, b.contact);
+    let walls: Vec<_> = scene.solids.iter().map(|s| s.wall.unwrap_or(b.walls)).collect();
+    let solids = SolidWalls::new(&geometry, &walls, b.contact, b.solid_reach);
+    let box_friction = b.friction.as_ref().and_then(friction).filter(|_| b.walls == crate::spec::WallKind::Slip);
+    let solid_friction: Vec<Option<Friction>> = scene
+        .solids
+        .iter()
+        .zip(&walls)
+        .map(|(s, w)| {
+            let law = s.friction.as_ref().or(b.friction.as_ref()).and_then(friction);
+            law.filter(|_| *w == crate::spec::WallKind::Slip)
+        })
+        .collect();
+    // The z walls of a 2D scene run in 3D stay frictionless.
+    let axes = scene.mesh.boxes[0].min.len();
+    let friction = if box_friction.is_some() || solid_friction.iter().any(Option::is_some) {
+        WallFriction::new(mesh, &nodes, box_friction, axes, &solids, &solid_friction, water.rho0, g)
+    } else {
+        WallFriction::none()
+    };
+    let boundaries = Boundaries { nodes, inflows, outflows, solids, friction };
 
     // Capacity: a full domain plus the layers, so inflow never reallocates.
     let present = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).count();
@@ -151,7 +251,11 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         let (lo, hi) = to_box::<D>(&w.min, &w.max, scene.thickness());
         let surface = w.surface.unwrap_or(hi[1]);
         let v = w.velocity.as_ref().map_or(Vector::<D>::zeros(), |v| to_vector::<D>(v, 0.0));
+        let shapes = &geometry.solids;
         let seeded = seed_box(mesh, &lo, &hi, ppe, |x, vol| {
+            if shapes.iter().any(|s| s.contains(&x)) {
+                return;
+            }
             let rho = w.stress.density(&water, g, surface, x[1]);
             particles.push(x, v, rho * vol, rho);
         });

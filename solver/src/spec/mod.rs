@@ -23,7 +23,7 @@ pub mod validate;
 use serde::{Deserialize, Serialize};
 
 pub use crate::core::boundary::{Contact, OutflowPressure, WallKind};
-pub use crate::core::geometry::Face;
+pub use crate::core::geometry::{Face, SolidMethod};
 pub use crate::core::seeding::InitialStress;
 use crate::error::SceneError;
 pub use kinds::{MetricKind, SeriesKind};
@@ -70,6 +70,9 @@ pub struct Scene {
     /// Pressure-controlled openings where points are removed.
     #[serde(default)]
     pub outflow: Vec<OutflowSpec>,
+    /// Solid shapes taken out of the domain (weirs, dykes, gates, sloped beds).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub solids: Vec<SolidSpec>,
     /// Vertical sections where depth and profiles are sampled.
     #[serde(default)]
     pub sections: Vec<SectionSpec>,
@@ -79,6 +82,79 @@ pub struct Scene {
     /// Scalar results compared against references at the end of the run.
     #[serde(default)]
     pub metrics: Vec<MetricSpec>,
+    /// Folder the scene was read from, for the files it names (`solids[i].stl`);
+    /// none for a scene given as text.
+    #[serde(skip)]
+    pub base_dir: Option<std::path::PathBuf>,
+}
+
+/// A solid shape taken out of the domain: a polygon (2D, or extruded in 3D)
+/// or a closed triangulated surface from an STL file (3D).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolidSpec {
+    /// Vertices `[[x, y], ...]` of a simple polygon, in either orientation
+    /// (m). In 3D without `extrude` it is extruded through the whole
+    /// thickness along z; with `extrude` its coordinates are those of the
+    /// two other axes in order (for `axis = "y"`, `[x, z]`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub polygon: Vec<Vec<f64>>,
+    /// Extrusion of the polygon along an axis over a range (3D only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extrude: Option<ExtrudeSpec>,
+    /// A closed triangulated surface (3D only): an STL file (ASCII or
+    /// binary), its path relative to the scene file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stl: Option<String>,
+    /// Condition along the surface; `boundary.walls` by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall: Option<WallKind>,
+    /// Friction on the surface; `boundary.friction` by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub friction: Option<FrictionSpec>,
+}
+
+/// The axis and range a polygon is extruded over in 3D.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtrudeSpec {
+    /// `"x"`, `"y"` or `"z"`.
+    pub axis: Axis,
+    /// Start of the range along the axis (m).
+    pub from: f64,
+    /// End of the range (m).
+    pub to: f64,
+}
+
+/// A coordinate axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Axis {
+    /// x.
+    X,
+    /// y (up).
+    Y,
+    /// z.
+    Z,
+}
+
+impl Axis {
+    /// The axis index.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Wall friction: Manning's n or a log-law roughness height (one of them).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FrictionSpec {
+    /// Manning's n (s/m^(1/3)): τ = ρ g n² |u| u / R^(1/3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub manning: Option<f64>,
+    /// Log-law roughness height k_s (m): τ = ρ (κ / ln(12 R / k_s))² |u| u.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub roughness: Option<f64>,
 }
 
 /// An axis-aligned box given by two corners.
@@ -172,6 +248,18 @@ pub struct BoundarySpec {
     /// may leave it) or `bilateral` (the normal velocity is zero both ways).
     #[serde(default = "default_contact")]
     pub contact: Contact,
+    /// Friction on every wall (the z walls of an extruded 2D scene excepted).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub friction: Option<FrictionSpec>,
+    /// How the walls of solids are represented: `"normal"` (cut cells, the
+    /// wall condition with the surface's own normal) or `"staircase"` (cells
+    /// whose centre is in a solid leave the mesh; for comparison).
+    #[serde(default = "default_solid_method")]
+    pub solid_method: SolidMethod,
+    /// Nodes up to this many cells outside a solid's surface take its wall
+    /// condition (those inside always do).
+    #[serde(default = "default_solid_reach")]
+    pub solid_reach: f64,
 }
 
 /// Run length and time step.
@@ -238,6 +326,15 @@ pub struct InflowSpec {
     /// Optional piecewise-linear table of [t, velocity]; overrides `velocity`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub hydrograph: Vec<Vec<f64>>,
+    /// A discharge instead of a velocity (m²/s in 2D, m³/s in 3D): the
+    /// depth of the stream follows the water just inside the opening (between
+    /// `min_depth` and the opening's height) and the velocity is the
+    /// discharge over it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub discharge: Option<f64>,
+    /// Least depth of a discharge inflow (m); the critical depth (q²/g)^⅓ by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_depth: Option<f64>,
     /// Stress of created points; hydrostatic below the opening's top by default,
     /// so the entering stream already carries its weight and sends no pressure
     /// wave into the domain.
@@ -374,6 +471,12 @@ fn default_walls() -> WallKind {
 fn default_contact() -> Contact {
     Contact::Separable
 }
+fn default_solid_method() -> SolidMethod {
+    SolidMethod::Normal
+}
+fn default_solid_reach() -> f64 {
+    0.0
+}
 fn default_courant() -> f64 {
     0.98
 }
@@ -426,7 +529,13 @@ impl Default for IntegrationSpec {
 }
 impl Default for BoundarySpec {
     fn default() -> Self {
-        BoundarySpec { walls: default_walls(), contact: default_contact() }
+        BoundarySpec {
+            walls: default_walls(),
+            contact: default_contact(),
+            friction: None,
+            solid_method: default_solid_method(),
+            solid_reach: default_solid_reach(),
+        }
     }
 }
 impl Default for StabilitySpec {
@@ -444,8 +553,21 @@ impl Scene {
     /// Parses a scene from TOML text and validates it. A value of the wrong
     /// shape is an error naming its dotted path.
     pub fn from_toml_str(text: &str) -> Result<Scene, SceneError> {
+        Self::parse(text, None)
+    }
+
+    /// Reads a scene file; the files it names (`solids[i].stl`) are found
+    /// relative to its folder.
+    pub fn from_toml_file(path: &std::path::Path) -> Result<Scene, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SceneError::Parse(format!("{}: {e}", path.display())))?;
+        let dir = path.parent().map(|p| if p.as_os_str().is_empty() { std::path::Path::new(".") } else { p });
+        Self::parse(&text, dir.map(|d| d.to_path_buf()))
+    }
+
+    fn parse(text: &str, base_dir: Option<std::path::PathBuf>) -> Result<Scene, SceneError> {
         let de = toml::Deserializer::parse(text).map_err(|e| SceneError::Parse(e.to_string()))?;
-        let scene: Scene = serde_path_to_error::deserialize(de).map_err(shape_error)?;
+        let mut scene: Scene = serde_path_to_error::deserialize(de).map_err(shape_error)?;
+        scene.base_dir = base_dir;
         scene.validate()?;
         Ok(scene)
     }

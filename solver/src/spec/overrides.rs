@@ -20,7 +20,7 @@ impl Scene {
                 .ok_or_else(|| SceneError::Override { key: item.to_string(), reason: "expected KEY=VALUE".into() })?;
             set_path(&mut value, key.trim(), parse_literal(raw.trim()))?;
         }
-        let scene: Scene = serde_path_to_error::deserialize(value).map_err(|e| {
+        let mut scene: Scene = serde_path_to_error::deserialize(value).map_err(|e| {
             let msg = e.inner().message();
             match msg.split('`').nth(1).filter(|_| msg.contains("unknown field")) {
                 Some(name) => {
@@ -35,6 +35,7 @@ impl Scene {
                 None => shape_error(e),
             }
         })?;
+        scene.base_dir = self.base_dir.clone();
         scene.validate()?;
         Ok(scene)
     }

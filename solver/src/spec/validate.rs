@@ -1,7 +1,8 @@
 //! [`Scene::validate`]: every field against its allowed range, the error
 //! naming the field and the range, so that nothing later has to guess.
 
-use super::{Face, OutflowPressure, Scene, MAX_CELLS, MAX_POINTS};
+use super::{Face, FrictionSpec, OutflowPressure, Scene, SolidSpec, MAX_CELLS, MAX_POINTS};
+use crate::core::solids::Polygon;
 use crate::error::SceneError;
 
 impl Scene {
@@ -139,6 +140,32 @@ impl Scene {
                 last = row[0];
                 finite(&format!("{f}.hydrograph[{k}][1]"), row[1], 0.0, 1e3, "0 to 1000 (m/s)")?;
             }
+            if let Some(q) = inf.discharge {
+                positive(&format!("{f}.discharge"), q, 0.0, 1e4, "0 < discharge ≤ 1e4 (m²/s in 2D, m³/s in 3D)")?;
+                if inf.velocity != 0.0 || !inf.hydrograph.is_empty() {
+                    return Err(invalid(&format!("{f}.discharge"), q, "a discharge or a velocity, not both"));
+                }
+                if inf.face.axis() == 1 {
+                    return Err(invalid(
+                        &format!("{f}.face"),
+                        crate::wire::name(&inf.face),
+                        "a side face (the depth is along y) for a discharge",
+                    ));
+                }
+            }
+            if let Some(h) = inf.min_depth {
+                if inf.discharge.is_none() {
+                    return Err(invalid(&format!("{f}.min_depth"), h, "only with a discharge"));
+                }
+                let height = inf.max[1] - inf.min[1];
+                positive(
+                    &format!("{f}.min_depth"),
+                    h,
+                    0.0,
+                    height,
+                    &format!("0 < min_depth ≤ the opening's height ({height} m)"),
+                )?;
+            }
         }
         // A point's removal flag holds the outflow id in a byte (two values reserved).
         if self.outflow.len() > 250 {
@@ -157,6 +184,13 @@ impl Scene {
                 }
             }
             positive(&format!("{f}.follow_time"), out.follow_time, 0.0, 1e3, "0 < follow_time (s)")?;
+        }
+        finite("boundary.solid_reach", self.boundary.solid_reach, 0.0, 3.0, "0 to 3 (cells)")?;
+        if let Some(fr) = &self.boundary.friction {
+            check_friction("boundary.friction", fr)?;
+        }
+        for (i, solid) in self.solids.iter().enumerate() {
+            check_solid(&format!("solids[{i}]"), solid, d, (&bbox_min, &bbox_max), self.base_dir.is_some())?;
         }
         for (i, sec) in self.sections.iter().enumerate() {
             let f = format!("sections[{i}]");
@@ -250,6 +284,108 @@ fn check_box(field: &str, min: &[f64], max: &[f64], d: usize, cell: f64) -> Resu
                 max[k],
                 &format!("greater than min[{k}] = {} by at least {} (m)", min[k], cell.max(1e-12)),
             ));
+        }
+    }
+    Ok(())
+}
+
+fn check_friction(field: &str, fr: &FrictionSpec) -> Result<(), SceneError> {
+    match (fr.manning, fr.roughness) {
+        (Some(n), None) => positive(&format!("{field}.manning"), n, 0.0, 1.0, "0 < manning ≤ 1 (s/m^(1/3))"),
+        (None, Some(k)) => positive(&format!("{field}.roughness"), k, 0.0, 10.0, "0 < roughness ≤ 10 (m)"),
+        (Some(_), Some(_)) => Err(invalid(field, "manning and roughness", "one of manning or roughness")),
+        (None, None) => Err(invalid(field, "{}", "one of manning or roughness")),
+    }
+}
+
+/// A solid: one shape (a simple polygon, or an STL file in 3D), an
+/// extrusion only in 3D, and some part inside the domain's bounds.
+fn check_solid(
+    field: &str,
+    s: &SolidSpec,
+    d: usize,
+    (lo, hi): (&[f64; 3], &[f64; 3]),
+    has_folder: bool,
+) -> Result<(), SceneError> {
+    if let Some(fr) = &s.friction {
+        check_friction(&format!("{field}.friction"), fr)?;
+    }
+    match (&s.stl, s.polygon.is_empty()) {
+        (Some(path), true) => {
+            if d != 3 {
+                return Err(invalid(&format!("{field}.stl"), path, "an STL surface in a 3D scene only"));
+            }
+            if path.trim().is_empty() {
+                return Err(invalid(&format!("{field}.stl"), "\"\"", "the path of an STL file"));
+            }
+            if !has_folder {
+                return Err(invalid(
+                    &format!("{field}.stl"),
+                    path,
+                    "an STL file next to a scene file (a scene given as text has no folder to read it from)",
+                ));
+            }
+            if s.extrude.is_some() {
+                return Err(invalid(
+                    &format!("{field}.extrude"),
+                    "set",
+                    "an extrusion of a polygon, not of an STL surface",
+                ));
+            }
+            return Ok(());
+        }
+        (Some(_), false) => return Err(invalid(field, "polygon and stl", "one of polygon or stl")),
+        (None, true) => return Err(invalid(&format!("{field}.polygon"), "[]", "at least 3 vertices [[x, y], ...]")),
+        (None, false) => {}
+    }
+    let f = format!("{field}.polygon");
+    let mut vertices = Vec::with_capacity(s.polygon.len());
+    for (k, v) in s.polygon.iter().enumerate() {
+        if v.len() != 2 {
+            return Err(invalid(&format!("{f}[{k}]"), format!("{} components", v.len()), "[x, y] pairs"));
+        }
+        for (c, &x) in v.iter().enumerate() {
+            finite(&format!("{f}[{k}][{c}]"), x, -1e6, 1e6, "a finite coordinate, |x| ≤ 1e6 (m)")?;
+        }
+        vertices.push([v[0], v[1]]);
+    }
+    let poly = Polygon::new(&vertices)
+        .map_err(|e| invalid(&f, format!("{:?}", s.polygon), &format!("a simple polygon ({e})")))?;
+    // The polygon's plane: (x, y), or the two axes other than the extrusion's.
+    let axes = match &s.extrude {
+        None => [0, 1],
+        Some(e) => {
+            if d != 3 {
+                return Err(invalid(&format!("{field}.extrude"), "set", "an extrusion in a 3D scene only"));
+            }
+            finite(&format!("{field}.extrude.from"), e.from, -1e6, 1e6, "a finite coordinate (m)")?;
+            finite(&format!("{field}.extrude.to"), e.to, -1e6, 1e6, "a finite coordinate (m)")?;
+            if e.to <= e.from {
+                return Err(invalid(&format!("{field}.extrude.to"), e.to, &format!("greater than from = {}", e.from)));
+            }
+            let a = e.axis.index();
+            if a < 2 && (e.from >= hi[a] || e.to <= lo[a]) {
+                return Err(invalid(&format!("{field}.extrude.from"), e.from, "a range that overlaps the domain"));
+            }
+            match a {
+                0 => [1, 2],
+                1 => [0, 2],
+                _ => [0, 1],
+            }
+        }
+    };
+    let (mut plo, mut phi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for v in poly.vertices() {
+        for k in 0..2 {
+            plo[k] = plo[k].min(v[k]);
+            phi[k] = phi[k].max(v[k]);
+        }
+    }
+    // Only the axes the boxes state are known here (z of an extruded 2D scene is not).
+    for k in 0..2 {
+        let a = axes[k];
+        if lo[a].is_finite() && (plo[k] >= hi[a] || phi[k] <= lo[a]) {
+            return Err(invalid(&f, format!("{:?}", s.polygon), "a polygon that overlaps the domain's bounds"));
         }
     }
     Ok(())

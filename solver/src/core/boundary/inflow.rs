@@ -3,8 +3,19 @@
 //! velocity; new points are seeded in the layer whenever the previous batch
 //! has travelled one cell, by tracked distance (which stays right when Δt or
 //! the velocity changes).
+//!
+//! **By discharge** ([`Discharge`]): the opening's discharge `q` is held and
+//! its depth is free. Every step the depth `y` of the water just inside the
+//! opening (the point volume of the domain cells next to the layer over
+//! their width) is followed by a first-order filter and kept between a least
+//! depth and the opening's height; the prescribed velocity is `q / y`. The
+//! volume owed, `∫ q dt`, is counted, and whenever it reaches a batch of the
+//! current depth (`y × cell`, per unit width) a batch seeded over the
+//! layer's cells up to `bed + y` is created and its volume taken off the
+//! count, at the distance the stream has travelled since (owed / y). The
+//! mass created is then `ρ q t` to within one batch, whatever the depth did.
 
-use crate::core::geometry::Layer;
+use crate::core::geometry::{Layer, LayerCell};
 use crate::core::mesh::{GridMesh, Vector};
 use crate::core::particles::Particles;
 use crate::core::seeding::{seed_cell, InitialStress};
@@ -50,13 +61,44 @@ impl Hydrograph {
     }
 }
 
-/// A velocity-controlled opening that creates points.
+/// The state of an inflow given by its discharge (see the module doc).
+#[derive(Debug, Clone)]
+pub struct Discharge<const D: usize> {
+    /// Discharge per unit width (m²/s): the scene's discharge over the
+    /// opening's z extent in 3D.
+    pub q: f64,
+    /// Least depth (m).
+    pub min_depth: f64,
+    /// Greatest depth: the opening's height (m).
+    pub max_depth: f64,
+    /// Depth now (m).
+    pub depth: f64,
+    /// Time constant of the depth filter (s).
+    pub follow_time: f64,
+    /// Volume per unit width owed since the last batch (m²).
+    owed: f64,
+    /// The layer's cells and the domain cells next to them.
+    cells: Vec<LayerCell<D>>,
+    inner: Vec<usize>,
+    /// Lowest y of the opening.
+    bed: f64,
+    /// z extent of the opening (1 in 2D).
+    width: f64,
+    stress: InitialStress,
+    water: Water,
+    g: f64,
+    ppe: usize,
+}
+
+/// A velocity- or discharge-controlled opening that creates points.
 #[derive(Debug, Clone)]
 pub struct Inflow<const D: usize> {
     /// Unit vector into the domain.
     pub direction: Vector<D>,
-    /// Velocity history.
+    /// Velocity history (unused by a discharge inflow).
     pub hydrograph: Hydrograph,
+    /// The discharge, for an inflow given by one.
+    pub discharge: Option<Discharge<D>>,
     /// One batch of points at zero offset: position, mass, density.
     template: Vec<(Vector<D>, f64, f64)>,
     /// Distance the last batch has travelled (m).
@@ -92,12 +134,79 @@ impl<const D: usize> Inflow<D> {
                 template.push((x, rho * vol, rho));
             });
         }
-        Inflow { direction, hydrograph, template, travelled: 0.0, spacing: mesh.h, mass_in: 0.0, batches: 0 }
+        Inflow {
+            direction,
+            hydrograph,
+            discharge: None,
+            template,
+            travelled: 0.0,
+            spacing: mesh.h,
+            mass_in: 0.0,
+            batches: 0,
+        }
+    }
+
+    /// An inflow that holds discharge `q` (m²/s in 2D, m³/s in 3D) over the
+    /// layer's opening, its depth following the water between `min_depth`
+    /// and the opening's height (see the module doc), filtered with time
+    /// constant `follow_time`; it starts at `min_depth`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn with_discharge(
+        layer: &Layer<D>,
+        q: f64,
+        min_depth: f64,
+        follow_time: f64,
+        stress: InitialStress,
+        mesh: &GridMesh<D>,
+        water: &Water,
+        g: f64,
+        ppe: usize,
+    ) -> Self {
+        let mut inflow = Inflow::new(layer, Hydrograph::constant(0.0), stress, mesh, water, g, ppe);
+        let width = if D == 3 { layer.hi[2] - layer.lo[2] } else { 1.0 };
+        let max_depth = layer.hi[1] - layer.lo[1];
+        let d = Discharge {
+            q: q / width,
+            min_depth,
+            max_depth,
+            depth: min_depth.min(max_depth),
+            follow_time,
+            owed: 0.0,
+            cells: layer.cells.clone(),
+            inner: layer.inner.clone(),
+            bed: layer.lo[1],
+            width,
+            stress,
+            water: *water,
+            g,
+            ppe,
+        };
+        inflow.template.clear();
+        d.seed(mesh, &mut inflow.template);
+        inflow.discharge = Some(d);
+        inflow
+    }
+
+    /// Speed prescribed at time `t` (m/s, into the domain).
+    pub fn speed(&self, t: f64) -> f64 {
+        match &self.discharge {
+            Some(d) => d.q / d.depth,
+            None => self.hydrograph.at(t),
+        }
+    }
+
+    /// Mass rate the opening supplies at time `t` (kg/s; per metre in 2D)
+    /// at density `rho`: `ρ q`, or `ρ v h` over the opening.
+    pub fn mass_rate(&self, t: f64, rho: f64) -> f64 {
+        match &self.discharge {
+            Some(d) => rho * d.q * d.width,
+            None => rho * self.hydrograph.at(t) * self.template.iter().map(|p| p.1 / p.2).sum::<f64>() / self.spacing,
+        }
     }
 
     /// Velocity vector prescribed at time `t`.
     pub fn velocity(&self, t: f64) -> Vector<D> {
-        self.direction * self.hydrograph.at(t)
+        self.direction * self.speed(t)
     }
 
     /// Points in one batch.
@@ -125,14 +234,62 @@ impl<const D: usize> Inflow<D> {
         self.emit(particles, 0.0, v);
     }
 
-    /// Advances the tracked distance by one step and seeds the batches it calls for.
-    pub fn advance(&mut self, particles: &mut Particles<D>, t_new: f64, dt: f64) {
+    /// Advances the tracked distance by one step and seeds the batches it
+    /// calls for; a discharge inflow first follows the depth of the water
+    /// next to it, from `cell_volume(c)`, the point volume of domain cell `c`
+    /// this step.
+    pub fn advance(
+        &mut self,
+        particles: &mut Particles<D>,
+        t_new: f64,
+        dt: f64,
+        mesh: &GridMesh<D>,
+        cell_volume: impl Fn(usize) -> f64,
+    ) {
+        if let Some(d) = &mut self.discharge {
+            let column: f64 = d.inner.iter().map(|&c| cell_volume(c)).sum();
+            let measured = column / (mesh.h * d.width);
+            let k = (dt / d.follow_time).min(1.0);
+            d.depth = (d.depth + k * (measured - d.depth)).clamp(d.min_depth, d.max_depth);
+            d.owed += d.q * dt;
+            while d.owed >= d.depth * self.spacing * (1.0 - 1e-12) {
+                d.owed -= d.depth * self.spacing;
+                let offset = (d.owed / d.depth).max(0.0);
+                self.template.clear();
+                d.seed(mesh, &mut self.template);
+                let v = self.direction * (d.q / d.depth);
+                for &(x, m, rho) in &self.template {
+                    particles.push(x + self.direction * offset, v, m, rho);
+                    self.mass_in += m;
+                }
+                self.batches += 1;
+            }
+            return;
+        }
         let speed = self.hydrograph.at(t_new);
         self.travelled += speed * dt;
         while self.travelled >= self.spacing * (1.0 - 1e-12) {
             self.travelled -= self.spacing;
             let offset = self.travelled.max(0.0);
             self.emit(particles, offset, self.direction * speed);
+        }
+    }
+}
+
+impl<const D: usize> Discharge<D> {
+    /// One batch at the current depth: the layer's cells up to `bed + depth`.
+    fn seed(&self, mesh: &GridMesh<D>, template: &mut Vec<(Vector<D>, f64, f64)>) {
+        let top = self.bed + self.depth;
+        for lc in &self.cells {
+            let mut hi = lc.hi;
+            hi[1] = hi[1].min(top);
+            if hi[1] <= lc.lo[1] {
+                continue;
+            }
+            seed_cell(mesh, &lc.lo, &hi, self.ppe, |x, vol| {
+                let rho = self.stress.density(&self.water, self.g, top, x[1]);
+                template.push((x, rho * vol, rho));
+            });
         }
     }
 }

@@ -1,13 +1,18 @@
-//! Boundary conditions: walls ([`walls`]), inflow openings that add points
+//! Boundary conditions: walls ([`walls`]), the walls of solids of any shape
+//! ([`solids`]), wall friction ([`friction`]), inflow openings that add points
 //! with a prescribed velocity ([`inflow`]) and outflow openings that remove
 //! them under a prescribed pressure ([`outflow`]).
 
+pub mod friction;
 pub mod inflow;
 pub mod outflow;
+pub mod solids;
 pub mod walls;
 
+pub use friction::{Friction, WallFriction};
 pub use inflow::{Hydrograph, Inflow};
 pub use outflow::{Outflow, OutflowInput, OutflowPressure};
+pub use solids::SolidWalls;
 pub use walls::{Contact, NodeConditions, WallKind, NO_INFLOW};
 
 /// All boundary machinery of a run.
@@ -19,6 +24,10 @@ pub struct Boundaries<const D: usize> {
     pub inflows: Vec<Inflow<D>>,
     /// Outflow openings, in scene order.
     pub outflows: Vec<Outflow<D>>,
+    /// The walls of the solids (empty without solids).
+    pub solids: SolidWalls<D>,
+    /// Friction on the walls that have it (empty without friction).
+    pub friction: WallFriction<D>,
 }
 
 impl<const D: usize> Boundaries<D> {

@@ -26,7 +26,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::core::geometry::for_each_cell;
+use crate::core::geometry::{for_each_cell, Carving};
 use crate::core::mesh::{simplices_per_cell, CellKind, GridMesh, Vector};
 
 /// Wall behaviour along the wall.
@@ -74,6 +74,19 @@ pub struct NodeConditions {
 impl NodeConditions {
     /// Derives wall and inflow conditions from the cell kinds.
     pub fn new<const D: usize>(mesh: &GridMesh<D>, walls: WallKind, contact: Contact) -> Self {
+        Self::with_carving(mesh, &Carving::default(), walls, contact)
+    }
+
+    /// [`NodeConditions::new`] for a mesh the solids of `carving` cut into:
+    /// a cell a solid took out counts as present for the axis walls (the
+    /// solid's own wall is [`crate::core::boundary::solids`]'s business), and
+    /// a cut element counts in a node's full volume with its open share only.
+    pub fn with_carving<const D: usize>(
+        mesh: &GridMesh<D>,
+        carving: &Carving,
+        walls: WallKind,
+        contact: Contact,
+    ) -> Self {
         let nn = mesh.node_count();
         let (mut wall_below, mut wall_above) = (vec![0u8; nn], vec![0u8; nn]);
         let mut inflow = vec![NO_INFLOW; nn];
@@ -99,6 +112,13 @@ impl NodeConditions {
                 }
             }
         }
+        for &(e, open) in &carving.fractions {
+            for &n in &mesh.element_nodes(e as usize)[..=D] {
+                full_volume[n] -= (1.0 - open) * ve / (D as f64 + 1.0);
+            }
+        }
+        let present =
+            |ijk: [i64; D]| mesh.kind_at(ijk).present() || mesh.cell_index(ijk).is_some_and(|c| carving.is_carved(c));
         for n in 0..nn {
             let ijk = mesh.node_coords(n);
             let lo = ijk.map(|i| i - 1);
@@ -107,7 +127,7 @@ impl NodeConditions {
             let mut above = [false; 3];
             let mut any = false;
             for_each_cell(&lo, &hi, |cell| {
-                if mesh.kind_at(cell).present() {
+                if present(cell) {
                     any = true;
                     for d in 0..D {
                         if cell[d] < ijk[d] {
@@ -185,6 +205,25 @@ impl NodeConditions {
             }
         }
     }
+}
+
+/// The wall condition of a wall with unit normal `n` (pointing into the
+/// solid) on a nodal velocity `v`: the same rule as
+/// [`NodeConditions::apply_walls`], along the solid's own normal instead of
+/// a grid axis. In contact (`v·n ≥ 0`, or always for a bilateral wall) a
+/// slip wall removes the normal component and a no-slip wall all of it;
+/// returns whether the node is in contact.
+#[inline]
+pub fn apply_wall_normal<const D: usize>(v: &mut Vector<D>, n: &Vector<D>, walls: WallKind, contact: Contact) -> bool {
+    let vn = v.dot(n);
+    let touching = contact == Contact::Bilateral || vn >= 0.0;
+    if touching {
+        match walls {
+            WallKind::Slip => *v -= n * vn,
+            WallKind::NoSlip => *v = Vector::<D>::zeros(),
+        }
+    }
+    touching
 }
 
 /// Where a moved point ends up.

@@ -1,0 +1,241 @@
+//! The walls of solids of any shape ([`crate::core::solids`]) on the fixed
+//! grid: the separable slip / no-slip condition of
+//! [`crate::core::boundary::walls`] along the surface's own normal.
+//!
+//! A cell wholly inside a solid has left the mesh; a cell the surface cuts
+//! stays and holds water on its open part (its elements count in the nodes'
+//! full volume with their open share, and its filled elements are
+//! integrated at their points, [`crate::core::force::cut_element_correction`]).
+//! Every node of a present cell whose signed distance to a solid is at most
+//! `reach` (in cells; nodes inside the solid have negative distances) is a
+//! **solid node**: it takes the wall condition with the normal of the
+//! nearest surface point, [`crate::core::boundary::walls::apply_wall_normal`].
+//! A node on a corner where the solid is convex (the brink of an overfall)
+//! is left free, as the re-entrant corners of the boxes are.
+//!
+//! All of it is computed once when the run is set up. During a step the solid
+//! nodes are a list processed after the regular pass over the nodes (which
+//! has applied the axis walls and the inflows), and the points that end a
+//! step in a cut cell within a quarter cell of the surface (the signed
+//! distance interpolated from the nodes) are tested against the solids and
+//! put back on the surface if they entered one ([`SolidWalls::keep_out`]). A
+//! scene without solids has empty lists and pays one test per step and
+//! block of points.
+
+use crate::core::boundary::walls::{apply_wall_normal, Contact, NodeConditions, WallKind};
+use crate::core::geometry::Geometry;
+use crate::core::mesh::{simplices_per_cell, Vector, MAX_NODES};
+use crate::core::solids::{Projection, Shape};
+
+/// A node that takes a solid's wall condition.
+#[derive(Debug, Clone, Copy)]
+pub struct SolidNode<const D: usize> {
+    /// Node id.
+    pub node: u32,
+    /// Unit normal of the nearest surface point, into the solid.
+    pub normal: Vector<D>,
+    /// Signed distance to the surface (m), negative inside.
+    pub distance: f64,
+    /// The nearest surface point.
+    pub surface: Vector<D>,
+    /// Index of the solid.
+    pub solid: u32,
+}
+
+/// The solids' walls of a run.
+#[derive(Debug, Clone)]
+pub struct SolidWalls<const D: usize> {
+    shapes: Vec<Shape>,
+    /// Along the wall, per solid.
+    walls: Vec<WallKind>,
+    contact: Contact,
+    /// The solid nodes, by node id.
+    pub nodes: Vec<SolidNode<D>>,
+    /// Per cell: cut by a surface (empty without solids).
+    cut: Vec<bool>,
+    /// Per node: signed distance to the nearest solid, for the nodes of cut
+    /// cells (infinite elsewhere; empty without solids).
+    distance: Vec<f64>,
+    /// Elements of the cut cells.
+    pub cut_elements: Vec<u32>,
+    /// Cell edge (m).
+    h: f64,
+}
+
+/// The nearest of several solids to `x` (the one it is deepest in, if any):
+/// the solid's index and the projection.
+pub fn nearest<const D: usize>(shapes: &[Shape], x: &Vector<D>) -> Option<(usize, Projection<D>)> {
+    shapes
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (i, s.project(x)))
+        .min_by(|a, b| a.1.distance.partial_cmp(&b.1.distance).unwrap_or(std::cmp::Ordering::Equal))
+}
+
+impl<const D: usize> SolidWalls<D> {
+    /// No solids.
+    pub fn none() -> Self {
+        SolidWalls {
+            shapes: Vec::new(),
+            walls: Vec::new(),
+            contact: Contact::Separable,
+            nodes: Vec::new(),
+            cut: Vec::new(),
+            distance: Vec::new(),
+            cut_elements: Vec::new(),
+            h: 1.0,
+        }
+    }
+
+    /// The solid nodes of `geo`'s solids (each with its wall kind in
+    /// `walls`), for nodes up to `reach` cells outside a surface.
+    pub fn new(geo: &Geometry<D>, walls: &[WallKind], contact: Contact, reach: f64) -> Self {
+        let mesh = &geo.mesh;
+        let carving = &geo.carving;
+        if geo.solids.is_empty() || !carving.carved.iter().chain(&carving.cut).any(|&b| b) {
+            // No solids, or a staircase: the axis walls do it all.
+            return SolidWalls::none();
+        }
+        let (h, ns, nn) = (mesh.h, simplices_per_cell(D), mesh.node_count());
+        let shapes = geo.solids.clone();
+        // Nodes of present cells near a solid: those of cut cells and those
+        // next to carved cells.
+        let mut near = vec![false; nn];
+        let mut of_cut = vec![false; nn];
+        let mut cut_elements = Vec::new();
+        for c in 0..mesh.cell_count() {
+            if !mesh.kind(c).present() {
+                continue;
+            }
+            let ijk = mesh.cell_coords(c);
+            let mut touches = geo.carving.cut[c];
+            let lo = ijk.map(|i| i - 1);
+            let hi = ijk.map(|i| i + 2);
+            crate::core::geometry::for_each_cell(&lo, &hi, |n| {
+                touches |= mesh.cell_index(n).is_some_and(|k| geo.carving.is_carved(k));
+            });
+            if !touches {
+                continue;
+            }
+            for s in 0..ns {
+                for &n in &mesh.element_nodes(c * ns + s)[..=D] {
+                    near[n] = true;
+                    of_cut[n] |= geo.carving.cut[c];
+                }
+                if geo.carving.cut[c] {
+                    cut_elements.push((c * ns + s) as u32);
+                }
+            }
+        }
+        let mut distance = vec![f64::INFINITY; nn];
+        let mut nodes = Vec::new();
+        for n in (0..nn).filter(|&n| near[n]) {
+            let x = mesh.node_position(n);
+            let Some((solid, p)) = nearest(&shapes, &x) else { continue };
+            if of_cut[n] {
+                distance[n] = p.distance;
+            }
+            if p.distance <= reach * h && !p.corner {
+                nodes.push(SolidNode {
+                    node: n as u32,
+                    normal: p.normal,
+                    distance: p.distance,
+                    surface: p.point,
+                    solid: solid as u32,
+                });
+            }
+        }
+        SolidWalls {
+            shapes,
+            walls: walls.to_vec(),
+            contact,
+            nodes,
+            cut: geo.carving.cut.clone(),
+            distance,
+            cut_elements,
+            h,
+        }
+    }
+
+    /// True without solids.
+    pub fn is_empty(&self) -> bool {
+        self.shapes.is_empty()
+    }
+
+    /// The shapes.
+    pub fn shapes(&self) -> &[Shape] {
+        &self.shapes
+    }
+
+    /// Wall kind of solid `i`.
+    pub fn walls(&self, i: usize) -> WallKind {
+        self.walls[i]
+    }
+
+    /// The solid wall condition on a velocity `v` of solid node `s`, then the
+    /// axis walls again where the node is also on a box wall (a corner of
+    /// two walls); returns whether the node touches the solid.
+    #[inline]
+    pub fn apply(&self, nc: &NodeConditions, s: &SolidNode<D>, v: &mut Vector<D>) -> bool {
+        let touching = apply_wall_normal(v, &s.normal, self.walls[s.solid as usize], self.contact);
+        nc.apply_walls(s.node as usize, v);
+        touching
+    }
+
+    /// The solid walls on the nodal velocities the regular pass computed
+    /// (walls and inflows applied): nodes with mass, not on an inflow.
+    pub fn apply_to_velocities(&self, nc: &NodeConditions, mass: &[f64], velocity: &mut [Vector<D>]) {
+        for s in &self.nodes {
+            let n = s.node as usize;
+            if mass[n] > 0.0 && nc.inflow[n] == crate::core::boundary::NO_INFLOW {
+                self.apply(nc, s, &mut velocity[n]);
+            }
+        }
+    }
+
+    /// The solid walls on the nodal accelerations, through the velocity
+    /// `v + a Δt` they lead to (as
+    /// [`NodeConditions::apply_walls_to_acceleration`] does for the axis walls).
+    pub fn apply_to_accelerations(
+        &self,
+        nc: &NodeConditions,
+        mass: &[f64],
+        velocity: &[Vector<D>],
+        accel: &mut [Vector<D>],
+        dt: f64,
+    ) {
+        for s in &self.nodes {
+            let n = s.node as usize;
+            if mass[n] > 0.0 && nc.inflow[n] == crate::core::boundary::NO_INFLOW {
+                let mut held = velocity[n] + accel[n] * dt;
+                self.apply(nc, s, &mut held);
+                accel[n] = (held - velocity[n]) / dt;
+            }
+        }
+    }
+
+    /// Puts a point that entered a solid back on its surface (a millionth
+    /// of a cell outside). `elem` and `w` are the point's element and
+    /// weights at `x`; only a point in a cut cell within a quarter cell of a
+    /// surface (by the nodal distances) is tested. Returns true if it moved.
+    #[inline]
+    pub fn keep_out(&self, elem: usize, nodes: &[usize; MAX_NODES], w: &[f64; MAX_NODES], x: &mut Vector<D>) -> bool {
+        if !self.cut[elem / simplices_per_cell(D)] {
+            return false;
+        }
+        let mut d = 0.0;
+        for j in 0..=D {
+            d += w[j] * self.distance[nodes[j]];
+        }
+        if d > 0.25 * self.h {
+            return false;
+        }
+        match nearest(&self.shapes, x) {
+            Some((_, p)) if p.inside => {
+                *x = p.point - p.normal * (1e-6 * self.h);
+                true
+            }
+            _ => false,
+        }
+    }
+}

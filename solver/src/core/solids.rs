@@ -1,0 +1,438 @@
+//! Solid shapes inside the domain (weirs, dykes, gates, sloped beds, piers)
+//! and the geometry queries the boundary conditions need of them: the
+//! nearest surface point, the normal there and whether a point is inside.
+//!
+//! Every query goes through parry (`parry2d-f64` for polygons,
+//! `parry3d-f64` for closed triangulated surfaces); nothing here walks a
+//! polygon by hand except the checks that a polygon is simple (parry's
+//! segment intersection test over the pairs of edges) and its orientation
+//! (the sign of its area).
+//!
+//! * A [`Polygon`] is a simple polygon in the (x, y) plane, stored
+//!   counter-clockwise (the solid on the left of each edge, parry's outward
+//!   segment normal on the right). In 3D it is extruded without end along z:
+//!   the quasi-2D scenes, whose front and back are the domain's own walls.
+//! * A [`Surface`] is a closed, consistently oriented triangle mesh with
+//!   outward normals (an STL file, or a polygon extruded along an axis over a
+//!   range, [`Surface::prism`]).
+//!
+//! The queries are made once per node when a run is set up, and during the
+//! run only for points that end a step within a fraction of a cell of a solid
+//! ([`crate::core::boundary::solids`]).
+
+use parry2d_f64::math::Vector as V2;
+use parry2d_f64::query::PointQueryWithLocation as _;
+use parry2d_f64::shape::{Polyline, SegmentPointLocation, TriMesh as TriMesh2};
+use parry2d_f64::utils::{point_in_poly2d, segments_intersection2d, SegmentsIntersection};
+use parry3d_f64::math::Vector as V3;
+use parry3d_f64::query::PointQueryWithLocation as _;
+use parry3d_f64::shape::{TriMesh, TriMeshFlags, TrianglePointLocation};
+
+use crate::core::mesh::Vector;
+
+/// Why a shape cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ShapeError {
+    /// A polygon needs at least three vertices.
+    #[error("{0} vertices: a polygon needs at least 3")]
+    TooFewVertices(usize),
+    /// A coordinate is NaN or infinite.
+    #[error("vertex {0} is not finite")]
+    NotFinite(usize),
+    /// Two edges of a polygon cross or overlap (edge `i` runs from vertex `i` to `i + 1`).
+    #[error("edges {0} and {1} intersect: the polygon is not simple")]
+    SelfIntersecting(usize, usize),
+    /// The polygon or surface encloses no area or volume.
+    #[error("it encloses no area or volume")]
+    Degenerate,
+    /// A triangle surface is not closed and consistently oriented.
+    #[error("the triangle surface is not closed and consistently oriented: {0}")]
+    OpenSurface(String),
+}
+
+/// A simple polygon in the (x, y) plane, counter-clockwise.
+#[derive(Clone)]
+pub struct Polygon {
+    line: Polyline,
+    vertices: Vec<V2>,
+    /// Per vertex: the solid is convex there (a re-entrant corner of the water).
+    convex: Vec<bool>,
+}
+
+impl std::fmt::Debug for Polygon {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Polygon").field("vertices", &self.vertices).finish()
+    }
+}
+
+/// Twice the signed area of a closed polygon (positive counter-clockwise).
+fn twice_area(v: &[V2]) -> f64 {
+    (0..v.len()).map(|i| v[i].perp_dot(v[(i + 1) % v.len()])).sum()
+}
+
+impl Polygon {
+    /// A polygon from its vertices in either orientation; refused unless
+    /// it is simple, finite and has three vertices or more.
+    pub fn new(vertices: &[[f64; 2]]) -> Result<Self, ShapeError> {
+        let n = vertices.len();
+        if n < 3 {
+            return Err(ShapeError::TooFewVertices(n));
+        }
+        if let Some(i) = vertices.iter().position(|v| !(v[0].is_finite() && v[1].is_finite())) {
+            return Err(ShapeError::NotFinite(i));
+        }
+        let mut v: Vec<V2> = vertices.iter().map(|p| V2::new(p[0], p[1])).collect();
+        let scale = v.iter().fold(0.0f64, |m, p| m.max(p.abs().max_element())).max(1e-300);
+        let eps = 1e-12 * scale;
+        for i in 0..n {
+            if (v[(i + 1) % n] - v[i]).length() <= eps {
+                return Err(ShapeError::SelfIntersecting(i, (i + 1) % n));
+            }
+        }
+        // Every pair of edges: adjacent edges meet at their shared vertex
+        // only, the others not at all.
+        for i in 0..n {
+            for j in i + 1..n {
+                let (a, b, c, d) = (v[i], v[(i + 1) % n], v[j], v[(j + 1) % n]);
+                let adjacent = j == i + 1 || (i == 0 && j == n - 1);
+                match segments_intersection2d(a, b, c, d, eps) {
+                    None => {}
+                    Some(SegmentsIntersection::Point { .. }) if adjacent => {}
+                    Some(_) => return Err(ShapeError::SelfIntersecting(i, j)),
+                }
+            }
+        }
+        let area = twice_area(&v);
+        if area.abs() <= eps * scale {
+            return Err(ShapeError::Degenerate);
+        }
+        if area < 0.0 {
+            v.reverse();
+        }
+        let convex = (0..n)
+            .map(|i| {
+                let (prev, next) = (v[(i + n - 1) % n], v[(i + 1) % n]);
+                (v[i] - prev).perp_dot(next - v[i]) > 0.0
+            })
+            .collect();
+        let indices = (0..n as u32).map(|i| [i, (i + 1) % n as u32]).collect();
+        let line = Polyline::new(v.clone(), Some(indices));
+        Ok(Polygon { line, vertices: v, convex })
+    }
+
+    /// The vertices, counter-clockwise.
+    pub fn vertices(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
+        self.vertices.iter().map(|v| [v.x, v.y])
+    }
+
+    /// Nearest boundary point, normal into the solid there, inside flag,
+    /// distance, and whether the nearest feature is a convex vertex.
+    fn project(&self, x: f64, y: f64) -> ([f64; 2], [f64; 2], bool, f64, bool) {
+        let p = V2::new(x, y);
+        let (proj, (seg, loc)) = self.line.project_local_point_and_get_location(p, false);
+        let inside = point_in_poly2d(p, &self.vertices);
+        let q = proj.point;
+        let d = (p - q).length();
+        let n = self.vertices.len();
+        let outward = |s: u32| self.line.segment(s).normal().unwrap_or(V2::ZERO);
+        let (normal, corner) = match loc {
+            SegmentPointLocation::OnEdge(_) => (-outward(seg), false),
+            SegmentPointLocation::OnVertex(k) => {
+                let vertex = (seg as usize + k as usize) % n;
+                let dir = if d > 1e-12 * (1.0 + q.length()) {
+                    if inside {
+                        (p - q) / d
+                    } else {
+                        (q - p) / d
+                    }
+                } else {
+                    let before = (vertex + n - 1) % n;
+                    -(outward(before as u32) + outward(vertex as u32)).normalize_or_zero()
+                };
+                (dir, self.convex[vertex])
+            }
+        };
+        ([q.x, q.y], [normal.x, normal.y], inside, d, corner)
+    }
+}
+
+/// A closed triangle surface with outward normals (3D solids).
+#[derive(Clone)]
+pub struct Surface {
+    mesh: TriMesh,
+}
+
+impl std::fmt::Debug for Surface {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Surface").field("triangles", &self.mesh.num_triangles()).finish()
+    }
+}
+
+impl Surface {
+    /// A surface from vertices and triangles in either orientation (made
+    /// outward here); refused unless it is closed and consistently oriented.
+    pub fn new(vertices: Vec<[f64; 3]>, triangles: Vec<[u32; 3]>) -> Result<Self, ShapeError> {
+        if let Some(i) = vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
+            return Err(ShapeError::NotFinite(i));
+        }
+        if triangles.iter().flatten().any(|&i| i as usize >= vertices.len()) {
+            return Err(ShapeError::OpenSurface("a triangle names a vertex that does not exist".into()));
+        }
+        let v: Vec<V3> = vertices.iter().map(|p| V3::new(p[0], p[1], p[2])).collect();
+        // Signed volume by the divergence theorem: negative for inward normals.
+        let volume: f64 =
+            triangles.iter().map(|t| v[t[0] as usize].dot(v[t[1] as usize].cross(v[t[2] as usize]))).sum();
+        let scale = v.iter().fold(0.0f64, |m, p| m.max(p.abs().max_element())).max(1e-300);
+        if volume.abs() <= 1e-12 * scale.powi(3) {
+            return Err(ShapeError::Degenerate);
+        }
+        let triangles: Vec<[u32; 3]> =
+            if volume < 0.0 { triangles.into_iter().map(|[a, b, c]| [a, c, b]).collect() } else { triangles };
+        let mut mesh = TriMesh::new(v, triangles).map_err(|e| ShapeError::OpenSurface(format!("{e:?}")))?;
+        mesh.set_flags(TriMeshFlags::MERGE_DUPLICATE_VERTICES | TriMeshFlags::HALF_EDGE_TOPOLOGY)
+            .map_err(|e| ShapeError::OpenSurface(format!("{e:?}")))?;
+        let topo = mesh.topology().ok_or_else(|| ShapeError::OpenSurface("no topology".into()))?;
+        if let Some(i) = topo.half_edges.iter().position(|h| h.twin == u32::MAX) {
+            return Err(ShapeError::OpenSurface(format!("edge {i} has only one triangle")));
+        }
+        mesh.set_flags(
+            TriMeshFlags::MERGE_DUPLICATE_VERTICES | TriMeshFlags::HALF_EDGE_TOPOLOGY | TriMeshFlags::ORIENTED,
+        )
+        .map_err(|e| ShapeError::OpenSurface(format!("{e:?}")))?;
+        Ok(Surface { mesh })
+    }
+
+    /// The polygon `poly` extruded along `axis` (0, 1, 2) from `from` to
+    /// `to`; its coordinates are those of the two other axes, in order
+    /// (for `axis = 1`, (x, z)). The caps are triangulated by parry.
+    pub fn prism(poly: &Polygon, axis: usize, from: f64, to: f64) -> Result<Self, ShapeError> {
+        let (a, b) = match axis {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        let ring: Vec<[f64; 2]> = poly.vertices().collect();
+        let n = ring.len() as u32;
+        let point = |uv: [f64; 2], w: f64| {
+            let mut p = [0.0; 3];
+            (p[a], p[b], p[axis]) = (uv[0], uv[1], w);
+            p
+        };
+        let mut vertices: Vec<[f64; 3]> = ring.iter().map(|&uv| point(uv, from)).collect();
+        vertices.extend(ring.iter().map(|&uv| point(uv, to)));
+        let caps = TriMesh2::from_polygon(poly.vertices.clone()).ok_or(ShapeError::Degenerate)?;
+        let mut triangles = Vec::new();
+        for t in caps.indices() {
+            triangles.push([t[0], t[2], t[1]]);
+            triangles.push([t[0] + n, t[1] + n, t[2] + n]);
+        }
+        for i in 0..n {
+            let j = (i + 1) % n;
+            triangles.push([i, j, j + n]);
+            triangles.push([i, j + n, i + n]);
+        }
+        // The orientation is fixed by `new` from the sign of the volume.
+        Surface::new(vertices, triangles)
+    }
+
+    fn project(&self, p: [f64; 3]) -> ([f64; 3], [f64; 3], bool, f64, bool) {
+        let x = V3::new(p[0], p[1], p[2]);
+        let (proj, (tri, loc)) = self.mesh.project_local_point_and_get_location(x, false);
+        let q = proj.point;
+        let d = (x - q).length();
+        let face = self.mesh.triangle(tri).normal().unwrap_or(V3::ZERO);
+        let on_face = matches!(loc, TrianglePointLocation::OnFace(..) | TrianglePointLocation::OnSolid);
+        let normal = if on_face || d <= 1e-12 * (1.0 + q.length()) {
+            -face
+        } else if proj.is_inside {
+            (x - q) / d
+        } else {
+            (q - x) / d
+        };
+        let corner = !on_face && d <= 1e-12 * (1.0 + q.length());
+        ([q.x, q.y, q.z], [normal.x, normal.y, normal.z], proj.is_inside, d, corner)
+    }
+}
+
+/// A solid's shape.
+#[derive(Debug, Clone)]
+pub enum Shape {
+    /// A polygon in (x, y), extruded without end along z in 3D.
+    Polygon(Polygon),
+    /// A closed surface (3D only).
+    Surface(Surface),
+}
+
+/// What [`Shape::project`] finds for a point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Projection<const D: usize> {
+    /// The point is inside the solid.
+    pub inside: bool,
+    /// Nearest point of the surface.
+    pub point: Vector<D>,
+    /// Unit normal of the surface there, pointing into the solid.
+    pub normal: Vector<D>,
+    /// Signed distance to the surface: negative inside.
+    pub distance: f64,
+    /// The nearest feature is a corner where the solid is convex (a
+    /// re-entrant corner of the water, such as the brink of an overfall),
+    /// and the point is on it.
+    pub corner: bool,
+}
+
+impl Shape {
+    /// Nearest surface point, normal and inside test for `x`.
+    pub fn project<const D: usize>(&self, x: &Vector<D>) -> Projection<D> {
+        let (point, normal, inside, d, corner) = match self {
+            Shape::Polygon(p) => {
+                let (q, n, inside, d, corner) = p.project(x[0], x[1]);
+                ([q[0], q[1], if D == 3 { x[2] } else { 0.0 }], [n[0], n[1], 0.0], inside, d, corner)
+            }
+            Shape::Surface(s) => s.project([x[0], x[1], if D == 3 { x[2] } else { 0.0 }]),
+        };
+        Projection {
+            inside,
+            point: Vector::<D>::from_fn(|i, _| point[i]),
+            normal: Vector::<D>::from_fn(|i, _| normal[i]),
+            distance: if inside { -d } else { d },
+            corner: corner && d <= 1e-12 * (1.0 + x.norm()),
+        }
+    }
+
+    /// Whether `x` is inside the solid.
+    pub fn contains<const D: usize>(&self, x: &Vector<D>) -> bool {
+        self.project(x).inside
+    }
+
+    /// Points spread over the surface at most `spacing` apart, each with the
+    /// area it stands for (m² in 3D, m in 2D): for a polygon its edges,
+    /// extruded over `z` in 3D.
+    pub fn surface_samples<const D: usize>(&self, spacing: f64, z: (f64, f64)) -> Vec<(Vector<D>, f64)> {
+        let mut out = Vec::new();
+        match self {
+            Shape::Polygon(p) => {
+                let v: Vec<[f64; 2]> = p.vertices().collect();
+                let (nz, dz) = if D == 3 {
+                    let n = ((z.1 - z.0) / spacing).ceil().max(1.0) as usize;
+                    (n, (z.1 - z.0) / n as f64)
+                } else {
+                    (1, 1.0)
+                };
+                for i in 0..v.len() {
+                    let (a, b) = (v[i], v[(i + 1) % v.len()]);
+                    let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+                    let m = (len / spacing).ceil().max(1.0) as usize;
+                    for k in 0..m {
+                        let t = (k as f64 + 0.5) / m as f64;
+                        let xy = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+                        for l in 0..nz {
+                            let zz = z.0 + (l as f64 + 0.5) * dz;
+                            let x = Vector::<D>::from_fn(|d, _| [xy[0], xy[1], zz][d]);
+                            out.push((x, len / m as f64 * dz));
+                        }
+                    }
+                }
+            }
+            Shape::Surface(s) => {
+                for t in s.mesh.triangles() {
+                    let longest = (t.b - t.a).length().max((t.c - t.b).length()).max((t.a - t.c).length());
+                    let m = (longest / spacing).ceil().max(1.0) as usize;
+                    let area = t.area() / (m * m) as f64;
+                    // The m² sub-triangles of a uniform split, by their centroids.
+                    for i in 0..m {
+                        for j in 0..m - i {
+                            let mut centroids = vec![[i as f64 + 1.0 / 3.0, j as f64 + 1.0 / 3.0]];
+                            if i + j + 1 < m {
+                                centroids.push([i as f64 + 2.0 / 3.0, j as f64 + 2.0 / 3.0]);
+                            }
+                            for [u, w] in centroids {
+                                let p = t.a + (t.b - t.a) * (u / m as f64) + (t.c - t.a) * (w / m as f64);
+                                out.push((Vector::<D>::from_fn(|d, _| [p.x, p.y, p.z][d]), area));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Axis-aligned bounds (lower, upper corner); a polygon is unbounded in z.
+    pub fn bounds(&self) -> ([f64; 3], [f64; 3]) {
+        match self {
+            Shape::Polygon(p) => {
+                let (mut lo, mut hi) = ([f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY], [f64::NEG_INFINITY; 3]);
+                hi[2] = f64::INFINITY;
+                for v in p.vertices() {
+                    for k in 0..2 {
+                        lo[k] = lo[k].min(v[k]);
+                        hi[k] = hi[k].max(v[k]);
+                    }
+                }
+                (lo, hi)
+            }
+            Shape::Surface(s) => {
+                let b = s.mesh.local_aabb();
+                ([b.mins.x, b.mins.y, b.mins.z], [b.maxs.x, b.maxs.y, b.maxs.z])
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn v2(x: f64, y: f64) -> Vector<2> {
+        Vector::<2>::new(x, y)
+    }
+
+    #[test]
+    fn polygons_are_checked_and_oriented() {
+        assert_eq!(Polygon::new(&[[0.0, 0.0], [1.0, 0.0]]).unwrap_err(), ShapeError::TooFewVertices(2));
+        assert!(matches!(Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [f64::NAN, 1.0]]), Err(ShapeError::NotFinite(2))));
+        let bow = [[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0]];
+        assert!(matches!(Polygon::new(&bow), Err(ShapeError::SelfIntersecting(..))), "a bow tie");
+        assert!(matches!(Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]), Err(_)), "collinear");
+        // Either orientation: the same solid.
+        let cw = Shape::Polygon(Polygon::new(&[[0.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, 0.0]]).unwrap());
+        let ccw = Shape::Polygon(Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]).unwrap());
+        for s in [&cw, &ccw] {
+            let p = s.project(&v2(0.5, 0.9));
+            assert!(p.inside);
+            assert!((p.distance + 0.1).abs() < 1e-12);
+            assert!((p.normal - v2(0.0, -1.0)).norm() < 1e-12, "into the solid: {:?}", p.normal);
+            let p = s.project(&v2(0.5, 1.2));
+            assert!(!p.inside && (p.distance - 0.2).abs() < 1e-12 && (p.normal - v2(0.0, -1.0)).norm() < 1e-12);
+            let c = s.project(&v2(1.0, 1.0));
+            assert!(c.corner, "on a convex vertex of the solid");
+        }
+    }
+
+    #[test]
+    fn a_slope_has_its_own_normal() {
+        // A 1:2 slope (rise 1 over run 2): the solid below the line y = x / 2.
+        let s = Shape::Polygon(Polygon::new(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0]]).unwrap());
+        let p = s.project(&v2(1.0, 0.6));
+        let n = v2(1.0, -2.0) / 5f64.sqrt();
+        assert!(!p.inside && (p.normal - n).norm() < 1e-12, "{:?}", p.normal);
+        assert!((p.distance - 0.1 * 2.0 / 5f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn prisms_and_surfaces() {
+        let poly = Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]).unwrap();
+        let s = Shape::Surface(Surface::prism(&poly, 1, 0.0, 2.0).unwrap());
+        let x = Vector::<3>::new(0.5, 1.0, 0.9);
+        let p = s.project(&x);
+        assert!(p.inside && (p.distance + 0.1).abs() < 1e-12, "{p:?}");
+        assert!((p.normal - Vector::<3>::new(0.0, 0.0, -1.0)).norm() < 1e-12, "{:?}", p.normal);
+        assert!(!s.contains(&Vector::<3>::new(0.5, 2.5, 0.5)));
+        // An open surface is refused.
+        let open = Surface::new(
+            vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            vec![[0, 2, 1], [0, 1, 3], [0, 3, 2]],
+        );
+        assert!(open.is_err(), "{open:?}");
+    }
+}
