@@ -21,14 +21,14 @@ pub fn preset(name: &str) -> Option<&'static str> {
 /// Reads a case from a file path, or from a preset when no such file exists,
 /// and applies the overrides.
 pub fn load(case: &str, overrides: &[String]) -> anyhow::Result<Scene> {
-    let text = if Path::new(case).exists() {
-        std::fs::read_to_string(case).with_context(|| format!("reading {case}"))?
+    // A file's scene knows its folder, for the files it names (STL solids).
+    let scene = if Path::new(case).exists() {
+        Scene::from_toml_file(Path::new(case)).with_context(|| format!("in case {case}"))?
     } else if let Some(t) = preset(case) {
-        t.to_string()
+        Scene::from_toml_str(t).with_context(|| format!("in case {case}"))?
     } else {
         let names: Vec<&str> = PRESETS.iter().map(|p| p.0).collect();
         anyhow::bail!("no case file `{case}` and no preset of that name (presets: {})", names.join(", "));
     };
-    let scene = Scene::from_toml_str(&text).with_context(|| format!("in case {case}"))?;
     Ok(scene.with_overrides(overrides)?)
 }

@@ -93,13 +93,22 @@ fn point_differences<const D: usize>(
 /// the water first left through an outflow; each step starts both from the
 /// same state. Every point's position, velocity and density must agree to
 /// round-off, and the steps compared must have exercised the rules.
-fn fast_step_matches_reference<const D: usize>(scene: &Scene, steps: usize) {
+fn fast_step_matches_reference<const D: usize>(scene: &Scene, steps: usize) -> (crate::core::reference::Events, usize) {
+    let removed = |sim: &Simulation<D>| sim.boundaries().outflows.iter().map(|o| o.removed).sum::<u64>();
+    fast_step_matches_reference_from(scene, steps, |sim| removed(sim) > 0)
+}
+
+/// [`fast_step_matches_reference`] from the first state where `ready` holds (within 2 s).
+fn fast_step_matches_reference_from<const D: usize>(
+    scene: &Scene,
+    steps: usize,
+    ready: impl Fn(&Simulation<D>) -> bool,
+) -> (crate::core::reference::Events, usize) {
     use crate::core::reference;
     let mut sim = Simulation::<D>::from_scene(scene).unwrap();
-    let removed = |sim: &Simulation<D>| sim.boundaries().outflows.iter().map(|o| o.removed).sum::<u64>();
-    while removed(&sim) == 0 {
+    while !ready(&sim) {
         sim.step().unwrap();
-        assert!(sim.time() < 2.0, "no water reached an outflow");
+        assert!(sim.time() < 2.0, "the state asked for was not reached");
     }
     let mut seen = reference::Events::default();
     let (mut sorted, mut worst) = (0, [0.0f64; 3]);
@@ -118,6 +127,7 @@ fn fast_step_matches_reference<const D: usize>(scene: &Scene, steps: usize) {
             *w = w.max(x);
         }
         seen.projected += ev.projected;
+        seen.kept_out += ev.kept_out;
         seen.clamped += ev.clamped;
         seen.surface += ev.surface;
         seen.removed += ev.removed;
@@ -125,18 +135,50 @@ fn fast_step_matches_reference<const D: usize>(scene: &Scene, steps: usize) {
         sorted += ev.sorted as usize;
     }
     println!("{D}D, {steps} steps: largest differences {worst:?}; {seen:?}, {sorted} sorts");
-    assert!(seen.projected > 0 && seen.clamped > 0 && seen.surface > 0, "rules not exercised: {seen:?}");
-    assert!(seen.removed > 0 && seen.created > 0 && sorted > 0, "openings or sorting not exercised: {seen:?}");
+    (seen, sorted)
 }
 
 #[test]
 fn fast_step_matches_the_reference_step_2d() {
-    fast_step_matches_reference::<2>(&coarse_overfall(), 400);
+    let (seen, sorted) = fast_step_matches_reference::<2>(&coarse_overfall(), 400);
+    assert!(seen.removed > 0 && seen.created > 0 && sorted > 0, "openings or sorting not exercised: {seen:?}");
+    assert!(seen.projected > 0 && seen.clamped > 0 && seen.surface > 0, "rules not exercised: {seen:?}");
 }
 
 #[test]
 fn fast_step_matches_the_reference_step_3d() {
     let mut scene = coarse_overfall();
     scene.dimension = 3;
-    fast_step_matches_reference::<3>(&scene, 150);
+    let (seen, sorted) = fast_step_matches_reference::<3>(&scene, 150);
+    assert!(seen.removed > 0 && seen.created > 0 && sorted > 0, "openings or sorting not exercised: {seen:?}");
+    assert!(seen.projected > 0 && seen.clamped > 0 && seen.surface > 0, "rules not exercised: {seen:?}");
+}
+
+/// The dyke at a coarse cell, with Manning friction on its faces and the
+/// channel bed: sloped solid walls through cut cells, points put back on
+/// the surface, friction, a discharge inflow.
+fn coarse_dyke() -> Scene {
+    let mut scene = Scene::from_toml_str(include_str!("../../cases/dyke-overtopping.toml")).unwrap();
+    scene.mesh.cell = 0.03;
+    scene.boundary.friction = Some(crate::spec::FrictionSpec { manning: Some(0.02), roughness: None });
+    scene
+}
+
+#[test]
+fn fast_step_matches_the_reference_step_with_solids_2d() {
+    let scene = coarse_dyke();
+    let sim = Simulation::<2>::from_scene(&scene).unwrap();
+    let b = sim.boundaries();
+    assert!(!b.solids.nodes.is_empty() && !b.solids.cut_elements.is_empty() && !b.friction.is_empty());
+    let (seen, _) = fast_step_matches_reference::<2>(&scene, 1500);
+    assert!(seen.removed > 0 && seen.created > 0, "openings not exercised: {seen:?}");
+    assert!(seen.kept_out > 0, "no point was put back on the solid: {seen:?}");
+}
+
+#[test]
+fn fast_step_matches_the_reference_step_with_solids_3d() {
+    let mut scene = coarse_dyke();
+    scene.dimension = 3;
+    let (seen, _) = fast_step_matches_reference::<3>(&scene, 300);
+    assert!(seen.removed > 0 && seen.created > 0, "openings not exercised: {seen:?}");
 }

@@ -130,19 +130,20 @@ pub fn internal_force<const D: usize>(
     });
 }
 
-/// Cut elements (a solid's surface runs through them, so only part of their
-/// volume can hold water) are integrated at their points even when filled:
-/// the force [`internal_force`] gave such an element with the element volume
-/// is corrected to the weight of its points, `Σ V_p`, added into `a`'s force
-/// buffer. The element stays filled for the smoothing. Nothing to do without
-/// solids (`cut` empty) or without mixed integration.
+/// Cut elements (a solid's surface runs through them, so only the share `φ`
+/// of their volume can hold water), given as `(element, φ)`: a filled one
+/// is integrated at its Gauss point with its open volume `φ V_e` (the
+/// element volume of the continuum it stands for), so the force
+/// [`internal_force`] gave it with `V_e` is corrected by `(φ − 1) V_e`,
+/// added into `a`'s force buffer. Nothing to do without solids (`cut`
+/// empty) or without mixed integration.
 pub fn cut_element_correction<const D: usize>(
     mesh: &GridMesh<D>,
     water: &Water,
     rule: &IntegrationRule,
     elems: &Elements,
     velocity: &[Vector<D>],
-    cut: &[u32],
+    cut: &[(u32, f64)],
     a: &mut Accum<D>,
 ) {
     if !rule.mixed {
@@ -150,7 +151,7 @@ pub fn cut_element_correction<const D: usize>(
     }
     let (inv_h, ns) = (1.0 / mesh.h, simplices_per_cell(D));
     let mut touched = Span::EMPTY;
-    for &e in cut {
+    for &(e, open) in cut {
         let e = e as usize;
         let vol = elems.volume[e];
         if vol <= 0.0 || !elems.filled[e] {
@@ -158,7 +159,7 @@ pub fn cut_element_correction<const D: usize>(
         }
         let nodes = mesh.element_nodes(e);
         let p = water.pressure(elems.mass[e] / vol);
-        let a_w = (vol - rule.element_volume) * inv_h;
+        let a_w = (open - 1.0) * rule.element_volume * inv_h;
         let f = mesh.with_simplex_perm(e % ns, |perm| {
             if water.mu > 0.0 {
                 let v: [Vector<D>; MAX_NODES] =
@@ -174,6 +175,18 @@ pub fn cut_element_correction<const D: usize>(
         touched.cover(e, e);
     }
     a.force_nodes = a.force_nodes.union(Span::nodes_of(touched, mesh));
+}
+
+/// [`classify`] for cut elements `(element, φ)`: one whose point volume
+/// reaches the threshold share of its open volume `φ V_e` is filled too.
+pub fn classify_cut(rule: &IntegrationRule, cut: &[(u32, f64)], elems: &mut Elements) {
+    let share = rule.filled_volume / rule.element_volume;
+    for &(e, open) in cut {
+        let v = elems.volume[e as usize];
+        if v > 0.0 && v >= share * open * rule.element_volume {
+            elems.filled[e as usize] = true;
+        }
+    }
 }
 
 /// The elements of `block` that hold points lie in the returned span: it is

@@ -76,9 +76,9 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
     let mut u0: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv[nd], t0)).collect();
     let solids = &sim.bounds.solids;
     solids.apply_to_velocities(nc, &m, &mut u0);
-    let mut cut = vec![false; ne];
-    for &e in &solids.cut_elements {
-        cut[e as usize] = true;
+    let mut open = vec![1.0; ne];
+    for &(e, phi) in &solids.cut_elements {
+        open[e as usize] = phi;
     }
 
     // Which elements are filled (Gauss-integrated, smoothed, no free surface).
@@ -87,7 +87,7 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         .map(|e| {
             let v = ev_vol[e];
             v > 0.0
-                && (v >= sim.rule.filled_volume
+                && (v >= sim.rule.filled_volume * if open[e] < 1.0 { open[e] } else { 1.0 }
                     || sim.outlet[e]
                     || mesh.element_nodes(e)[..=D]
                         .iter()
@@ -108,8 +108,8 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         for d in 0..D {
             sigma[(d, d)] -= pressure;
         }
-        // Cut elements are integrated at their points, filled or not.
-        let w = if opt.mixed && filled[e] && !cut[e] { sim.rule.element_volume } else { ev_vol[e] };
+        // A filled cut element is integrated with its open volume.
+        let w = if opt.mixed && filled[e] { open[e] * sim.rule.element_volume } else { ev_vol[e] };
         for j in 0..=D {
             force[nodes[j]] -= sigma * grads[j] * w;
         }

@@ -7,7 +7,7 @@
 
 use crate::core::boundary::Boundaries;
 use crate::core::fields::{Accum, Elements, Grid};
-use crate::core::force::{classify, cut_element_correction, internal_force, IntegrationRule};
+use crate::core::force::{classify, classify_cut, cut_element_correction, internal_force, IntegrationRule};
 use crate::core::geometry::Geometry;
 use crate::core::locations::Locations;
 use crate::core::mapping::{map_new_points, map_to_grid, reduce_mapping};
@@ -308,6 +308,9 @@ impl<const D: usize> Simulation<D> {
         }
         let fill = self.options.free_surface_fill;
         classify(mesh, &self.rule, &self.outlet, &grid.volume, &nodes.full_volume, fill, elems);
+        if !bounds.solids.cut_elements.is_empty() {
+            classify_cut(&self.rule, &bounds.solids.cut_elements, elems);
+        }
     }
 
     /// Internal force with mixed integration, into the force buffers.

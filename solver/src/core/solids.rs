@@ -23,7 +23,7 @@
 use parry2d_f64::math::Vector as V2;
 use parry2d_f64::query::PointQueryWithLocation as _;
 use parry2d_f64::shape::{Polyline, SegmentPointLocation, TriMesh as TriMesh2};
-use parry2d_f64::utils::{point_in_poly2d, segments_intersection2d, SegmentsIntersection};
+use parry2d_f64::utils::{point_in_poly2d, segments_intersection2d};
 use parry3d_f64::math::Vector as V3;
 use parry3d_f64::query::PointQueryWithLocation as _;
 use parry3d_f64::shape::{TriMesh, TriMeshFlags, TrianglePointLocation};
@@ -95,10 +95,17 @@ impl Polygon {
             for j in i + 1..n {
                 let (a, b, c, d) = (v[i], v[(i + 1) % n], v[j], v[(j + 1) % n]);
                 let adjacent = j == i + 1 || (i == 0 && j == n - 1);
-                match segments_intersection2d(a, b, c, d, eps) {
-                    None => {}
-                    Some(SegmentsIntersection::Point { .. }) if adjacent => {}
-                    Some(_) => return Err(ShapeError::SelfIntersecting(i, j)),
+                if adjacent {
+                    // Adjacent edges share a vertex; they overlap only if
+                    // one turns straight back along the other.
+                    let (u, w) = if j == i + 1 { (b - a, d - c) } else { (d - c, b - a) };
+                    if u.perp_dot(w).abs() <= eps * (u.length() + w.length()) && u.dot(w) < 0.0 {
+                        return Err(ShapeError::SelfIntersecting(i, j));
+                    }
+                    continue;
+                }
+                if segments_intersection2d(a, b, c, d, eps).is_some() {
+                    return Err(ShapeError::SelfIntersecting(i, j));
                 }
             }
         }
@@ -393,7 +400,7 @@ mod tests {
         assert!(matches!(Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [f64::NAN, 1.0]]), Err(ShapeError::NotFinite(2))));
         let bow = [[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0]];
         assert!(matches!(Polygon::new(&bow), Err(ShapeError::SelfIntersecting(..))), "a bow tie");
-        assert!(matches!(Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]), Err(_)), "collinear");
+        assert!(Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]).is_err(), "collinear");
         // Either orientation: the same solid.
         let cw = Shape::Polygon(Polygon::new(&[[0.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, 0.0]]).unwrap());
         let ccw = Shape::Polygon(Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]).unwrap());

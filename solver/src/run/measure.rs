@@ -1,7 +1,7 @@
 //! The quantities a scene asks for, measured on a simulation now: its time
 //! series, its metrics and its section samples.
 
-use crate::core::mesh::CellKind;
+use crate::core::mesh::{CellKind, Vector};
 use crate::core::Simulation;
 use crate::run::probe::{self, SectionProbe};
 use crate::run::report::SectionSample;
@@ -20,6 +20,8 @@ pub struct Frame {
     pub x_range: (f64, f64),
     /// z extent of the first box in 3D, 1 in 2D (m).
     pub thickness: f64,
+    /// Centroid of the water and the time when the run started.
+    pub start: (Vector<3>, f64),
 }
 
 impl Frame {
@@ -40,7 +42,30 @@ impl Frame {
         } else {
             1.0
         };
-        Frame { bed, left, x_range: (left, xmax), thickness }
+        Frame { bed, left, x_range: (left, xmax), thickness, start: (Vector::<3>::zeros(), 0.0) }
+    }
+
+    /// The frame with the start of the run taken from `sim`.
+    pub fn starting_from<const D: usize>(mut self, sim: &Simulation<D>) -> Self {
+        self.start = (centroid(sim.particles()), sim.time());
+        self
+    }
+}
+
+/// Mass centroid of the points, padded to three components.
+fn centroid<const D: usize>(parts: &crate::core::particles::Particles<D>) -> Vector<3> {
+    let mut c = Vector::<3>::zeros();
+    let mut m = 0.0;
+    for i in 0..parts.len() {
+        for d in 0..D {
+            c[d] += parts.mass[i] * parts.x[i][d];
+        }
+        m += parts.mass[i];
+    }
+    if m > 0.0 {
+        c / m
+    } else {
+        c
     }
 }
 
@@ -112,6 +137,35 @@ impl<const D: usize> Measure<'_, D> {
         }
     }
 
+    /// Largest relative error of the element pressures against hydrostatic
+    /// under the first water body's surface, over the elements deeper than a
+    /// quarter of its depth.
+    fn hydrostatic_error(&self) -> f64 {
+        let (sim, scene) = (self.sim, self.scene);
+        let Some(w) = scene.water.first() else { return f64::NAN };
+        let surface = w.surface.unwrap_or(w.max[1]);
+        let depth = surface - w.min[1];
+        let (parts, mesh) = (sim.particles(), sim.mesh());
+        let mut groups: std::collections::HashMap<usize, (f64, f64, f64)> = Default::default();
+        for i in 0..parts.len() {
+            let Some(loc) = mesh.locate(&parts.x[i]) else { continue };
+            let g = groups.entry(loc.elem).or_default();
+            let v = parts.volume(i);
+            g.0 += v;
+            g.1 += v * parts.x[i][1];
+            g.2 += v * sim.pressure(i);
+        }
+        let rho_g = sim.water().rho0 * sim.g();
+        groups
+            .values()
+            .filter(|(v, vy, _)| surface - vy / v >= 0.25 * depth)
+            .map(|(v, vy, vp)| {
+                let exact = rho_g * (surface - vy / v);
+                (vp / v - exact).abs() / exact
+            })
+            .fold(0.0, f64::max)
+    }
+
     /// Reference depth: the first inflow's opening height, else the first water body's.
     fn reference_depth(&self) -> Option<f64> {
         if let Some(i) = self.scene.inflow.first() {
@@ -135,7 +189,8 @@ impl<const D: usize> Measure<'_, D> {
         let bed = self.frame.bed;
         let from = spec.from.unwrap_or(xlo + 0.25 * (xhi - xlo));
         let to = spec.to.unwrap_or(xlo + 0.75 * (xhi - xlo));
-        let inflow_v = sim.boundaries().inflows.first().map(|i| i.hydrograph.at(time));
+        let inflow_v = sim.boundaries().inflows.first().map(|i| i.speed(time));
+        let inflow_rate = sim.boundaries().inflows.iter().map(|i| i.mass_rate(time, rho0)).sum::<f64>();
         let section_depth = || {
             let name = spec.section.as_deref().unwrap_or_default();
             self.scene.sections.iter().find(|s| s.name == name).map_or(f64::NAN, |s| self.probe().depth(s.x))
@@ -164,16 +219,47 @@ impl<const D: usize> Measure<'_, D> {
                     Some((t0, m0)) if time > t0 => (out - m0) / (time - t0),
                     _ => 0.0,
                 };
-                let thickness = if D == 3 { self.frame.thickness } else { 1.0 };
-                let reference = match (inflow_v, self.reference_depth()) {
-                    (Some(v), Some(d)) => Some(rho0 * v * d * thickness),
-                    _ => None,
-                };
+                let reference = (!sim.boundaries().inflows.is_empty()).then_some(inflow_rate);
                 (rate, reference)
             }
             MetricKind::BrinkDepth => (section_depth(), yc.map(|y| 0.715 * y)),
             MetricKind::EndDepthRatio => (yc.map_or(f64::NAN, |y| section_depth() / y), Some(0.715)),
             MetricKind::MassBalance => (sim.mass_balance_error(), Some(0.0)),
+            MetricKind::MaxSpeed => (parts.v.iter().map(|v| v.norm()).fold(0.0, f64::max), Some(0.0)),
+            MetricKind::HydrostaticError => (self.hydrostatic_error(), Some(0.0)),
+            MetricKind::CentroidAcceleration => {
+                let gravity = sim.gravity();
+                let dir: Vector<3> = match &spec.direction {
+                    Some(d) => Vector::<3>::from_fn(|k, _| d.get(k).copied().unwrap_or(0.0)),
+                    None => Vector::<3>::from_fn(|k, _| if k < D { gravity[k] } else { 0.0 }),
+                };
+                let dir = dir.try_normalize(0.0).unwrap_or_else(Vector::<3>::zeros);
+                let (c0, t0) = self.frame.start;
+                let dt = time - t0;
+                let a = if dt > 0.0 { 2.0 * (centroid(parts) - c0).dot(&dir) / (dt * dt) } else { f64::NAN };
+                (a, None)
+            }
+            MetricKind::HeadOverCrest => {
+                let name = spec.section.as_deref().unwrap_or_default();
+                let Some(sec) = self.scene.sections.iter().find(|s| s.name == name) else { return (f64::NAN, None) };
+                let bed = sec.bed.unwrap_or_else(|| self.bed_at(sec.x));
+                let probe = self.probe();
+                let depth = probe.depth(sec.x);
+                let u = if depth > 0.0 { probe.integrals(sec.x).discharge / depth } else { 0.0 };
+                let head = bed + depth - spec.level.unwrap_or(0.0) + u * u / (2.0 * g);
+                (head, yc.map(|y| 1.5 * y))
+            }
+            MetricKind::MeanSpeed => {
+                let (mut sv, mut v) = (0.0, 0.0);
+                for i in 0..parts.len() {
+                    if parts.x[i][0] >= from && parts.x[i][0] <= to {
+                        let vol = parts.volume(i);
+                        sv += vol * parts.v[i].norm();
+                        v += vol;
+                    }
+                }
+                (if v > 0.0 { sv / v } else { f64::NAN }, None)
+            }
             MetricKind::MomentumResidual => {
                 let name = spec.section.as_deref().unwrap_or_default();
                 let Some(sec) = self.scene.sections.iter().find(|s| s.name == name) else { return (f64::NAN, None) };

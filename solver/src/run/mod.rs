@@ -88,7 +88,7 @@ pub fn run_simulation<const D: usize>(
 ) -> Result<Report, RunError> {
     let end = scene.time.end;
     let eps = 1e-9 * end;
-    let frame = Frame::of::<D>(scene);
+    let frame = Frame::of::<D>(scene).starting_from(sim);
     // The sampling times the steps land on exactly.
     let mut events: Vec<(f64, Event)> = Vec::new();
     for (k, s) in scene.sections.iter().enumerate() {

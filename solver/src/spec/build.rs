@@ -11,7 +11,7 @@ use crate::core::geometry::{DomainBox, Geometry, GeometryError, GeometryInput, O
 use crate::core::mesh::{simplices_per_cell, Vector};
 use crate::core::monitor::Limits;
 use crate::core::particles::Particles;
-use crate::core::seeding::seed_box;
+use crate::core::seeding::{seed_box, seed_cell};
 use crate::core::solids::{Polygon, Shape, Surface};
 use crate::core::timestep::TimeStepper;
 use crate::core::water::Water;
@@ -177,6 +177,36 @@ fn hydrograph(spec: &InflowSpec) -> Hydrograph {
     }
 }
 
+/// Per cut element, the factor on the volume (and mass) of the points seeded
+/// in it, so that a full seeding of its open part holds its open volume
+/// `φ V_e` exactly: `φ · PPE / n` with `n` the points of the element's
+/// pattern that fall outside the solids.
+fn cut_scales<const D: usize>(geo: &Geometry<D>, ppe: usize) -> std::collections::HashMap<usize, f64> {
+    let mesh = &geo.mesh;
+    let ns = simplices_per_cell(D);
+    let mut outside: std::collections::HashMap<usize, usize> = Default::default();
+    let mut cells: Vec<usize> = geo.carving.fractions.iter().map(|&(e, _)| e as usize / ns).collect();
+    cells.dedup();
+    for c in cells {
+        let lo = mesh.cell_min(c);
+        seed_cell(mesh, &lo, &lo.add_scalar(mesh.h), ppe, |x, _| {
+            if let Some(l) = mesh.locate(&x) {
+                if !geo.solids.iter().any(|s| s.contains(&x)) {
+                    *outside.entry(l.elem).or_default() += 1;
+                }
+            }
+        });
+    }
+    geo.carving
+        .fractions
+        .iter()
+        .filter_map(|&(e, phi)| {
+            let n = *outside.get(&(e as usize))?;
+            Some((e as usize, phi * ppe as f64 / n as f64))
+        })
+        .collect()
+}
+
 /// Time constant of the depth filter of a discharge inflow (s).
 pub const DISCHARGE_FOLLOW_TIME: f64 = 0.05;
 
@@ -247,17 +277,24 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
     // Capacity: a full domain plus the layers, so inflow never reallocates.
     let present = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).count();
     let mut particles = Particles::with_capacity(present * simplices_per_cell(D) * ppe + 16);
+    let scales = cut_scales(&geometry, ppe);
     for (i, w) in scene.water.iter().enumerate() {
         let (lo, hi) = to_box::<D>(&w.min, &w.max, scene.thickness());
         let surface = w.surface.unwrap_or(hi[1]);
         let v = w.velocity.as_ref().map_or(Vector::<D>::zeros(), |v| to_vector::<D>(v, 0.0));
-        let shapes = &geometry.solids;
+        // A staircase keeps whole cells: only cut cells lose their solid part.
+        let shapes: &[_] = if geometry.carving.fractions.is_empty() { &[] } else { &geometry.solids };
         let seeded = seed_box(mesh, &lo, &hi, ppe, |x, vol| {
             if shapes.iter().any(|s| s.contains(&x)) {
                 return;
             }
+            let scale = if scales.is_empty() {
+                1.0
+            } else {
+                mesh.locate(&x).and_then(|l| scales.get(&l.elem).copied()).unwrap_or(1.0)
+            };
             let rho = w.stress.density(&water, g, surface, x[1]);
-            particles.push(x, v, rho * vol, rho);
+            particles.push(x, v, rho * vol * scale, rho);
         });
         if seeded == 0 {
             return Err(SceneError::Invalid {

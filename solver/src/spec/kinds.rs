@@ -56,17 +56,42 @@ pub enum MetricKind {
     /// the brink section: (M_up − M_brink) / M_up with M = ∫ (p + ρ u²) dy;
     /// reference 0 (a frictionless horizontal bed conserves it).
     MomentumResidual,
+    /// Largest point speed now; reference 0 (water at rest).
+    MaxSpeed,
+    /// Largest relative error of the element pressures against ρ0 |g|
+    /// (surface − y) at their points' mean height, over the elements deeper
+    /// than a quarter of the first water body's depth (its `surface`, or
+    /// its top); reference 0.
+    HydrostaticError,
+    /// Mean acceleration of the water's centroid along `direction` (default:
+    /// gravity's) since the start of the run, 2 Δx·d / t².
+    CentroidAcceleration,
+    /// Energy head over a crest at `level` at a section: surface level −
+    /// `level` + ū²/2g with ū the section's mean velocity; reference 1.5 y_c
+    /// (a broad-crested weir).
+    HeadOverCrest,
+    /// Volume-averaged speed |v| of the points over `[from, to]`.
+    MeanSpeed,
 }
 
 impl MetricKind {
     /// True for metrics that read a named section.
     pub fn needs_section(self) -> bool {
-        matches!(self, MetricKind::BrinkDepth | MetricKind::EndDepthRatio | MetricKind::MomentumResidual)
+        matches!(
+            self,
+            MetricKind::BrinkDepth
+                | MetricKind::EndDepthRatio
+                | MetricKind::MomentumResidual
+                | MetricKind::HeadOverCrest
+        )
     }
 
     /// True for metrics averaged over a window at the end of the run (a rate
     /// or a balance is read once, at the end).
     pub fn windowed(self) -> bool {
-        !matches!(self, MetricKind::OutflowRate | MetricKind::MassBalance)
+        !matches!(
+            self,
+            MetricKind::OutflowRate | MetricKind::MassBalance | MetricKind::CentroidAcceleration | MetricKind::MaxSpeed
+        )
     }
 }

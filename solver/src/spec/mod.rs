@@ -427,6 +427,12 @@ pub struct MetricSpec {
     /// Averaging window at the end of the run for rate metrics (s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub window: Option<f64>,
+    /// Direction of `centroid_acceleration` (a vector; gravity's by default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub direction: Option<Vec<f64>>,
+    /// Crest level of `head_over_crest` (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<f64>,
 }
 
 fn default_name() -> String {
@@ -475,7 +481,7 @@ fn default_solid_method() -> SolidMethod {
     SolidMethod::Normal
 }
 fn default_solid_reach() -> f64 {
-    0.0
+    1.0
 }
 fn default_courant() -> f64 {
     0.98

@@ -242,6 +242,21 @@ impl Scene {
             if let Some(r) = m.reference {
                 finite(&format!("metrics[{k}].reference"), r, f64::MIN, f64::MAX, "a finite number")?;
             }
+            if let Some(dir) = &m.direction {
+                if !vec_ok(dir.len()) || dir.iter().any(|c| !c.is_finite()) || dir.iter().all(|&c| c == 0.0) {
+                    return Err(invalid(
+                        &format!("metrics[{k}].direction"),
+                        format!("{dir:?}"),
+                        "a finite non-zero vector",
+                    ));
+                }
+            }
+            if let Some(l) = m.level {
+                finite(&format!("metrics[{k}].level"), l, -1e6, 1e6, "a finite level (m)")?;
+            }
+            if kind == super::MetricKind::HeadOverCrest && m.level.is_none() {
+                return Err(invalid(&format!("metrics[{k}].level"), "missing", "the crest level (m)"));
+            }
         }
         Ok(())
     }

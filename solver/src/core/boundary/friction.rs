@@ -228,16 +228,22 @@ impl<const D: usize> WallFriction<D> {
     }
 
     /// The local depth over friction node `k`: the water thickness along its
-    /// normal, `h Σ fill` over its samples (at least a tenth of a cell).
+    /// normal, `h Σ fill` over its samples up to the first dry one (at
+    /// least a tenth of a cell).
     fn depth(&self, f: &FrictionNode<D>, volume: &[f64], full: &[f64]) -> f64 {
         let mut sum = 0.0;
         for s in &self.samples[f.first as usize..(f.first + f.count) as usize] {
+            let mut fill = 0.0;
             for j in 0..=D {
                 let n = s.nodes[j] as usize;
                 if full[n] > 0.0 {
-                    sum += s.weights[j] * (volume[n] / full[n]).min(1.0);
+                    fill += s.weights[j] * (volume[n] / full[n]).min(1.0);
                 }
             }
+            if fill <= 0.0 {
+                break;
+            }
+            sum += fill;
         }
         (sum * self.h).max(0.1 * self.h)
     }

@@ -107,6 +107,8 @@ pub struct Inflow<const D: usize> {
     spacing: f64,
     /// Total mass created so far.
     pub mass_in: f64,
+    /// Mass of the batch that filled the layer at the start.
+    pub start_mass: f64,
     /// Number of batches created.
     pub batches: u64,
 }
@@ -142,6 +144,7 @@ impl<const D: usize> Inflow<D> {
             travelled: 0.0,
             spacing: mesh.h,
             mass_in: 0.0,
+            start_mass: 0.0,
             batches: 0,
         }
     }
@@ -232,6 +235,7 @@ impl<const D: usize> Inflow<D> {
     pub fn start(&mut self, particles: &mut Particles<D>, t: f64) {
         let v = self.velocity(t);
         self.emit(particles, 0.0, v);
+        self.start_mass = self.mass_in;
     }
 
     /// Advances the tracked distance by one step and seeds the batches it
@@ -277,6 +281,12 @@ impl<const D: usize> Inflow<D> {
 }
 
 impl<const D: usize> Discharge<D> {
+    /// Volume per unit width owed to the domain since the last batch (m²):
+    /// the mass created plus `ρ × owed × width` is `ρ q t` exactly.
+    pub fn owed(&self) -> f64 {
+        self.owed
+    }
+
     /// One batch at the current depth: the layer's cells up to `bed + depth`.
     fn seed(&self, mesh: &GridMesh<D>, template: &mut Vec<(Vector<D>, f64, f64)>) {
         let top = self.bed + self.depth;

@@ -33,7 +33,7 @@ pub struct Boundaries<const D: usize> {
 impl<const D: usize> Boundaries<D> {
     /// Mass created by inflows since t = 0, excluding the layer filled at the start.
     pub fn mass_in(&self) -> f64 {
-        self.inflows.iter().map(|i| i.mass_in - i.batch_mass()).sum()
+        self.inflows.iter().map(|i| i.mass_in - i.start_mass).sum()
     }
 
     /// Mass removed by outflows.

@@ -6,8 +6,9 @@
 //! stays and holds water on its open part (its elements count in the nodes'
 //! full volume with their open share, and its filled elements are
 //! integrated at their points, [`crate::core::force::cut_element_correction`]).
-//! Every node of a present cell whose signed distance to a solid is at most
-//! `reach` (in cells; nodes inside the solid have negative distances) is a
+//! Every node of a present cell on or inside a solid's surface, and every
+//! node of a cut cell whose signed distance to a solid is at most `reach`
+//! (in cells; nodes inside the solid have negative distances), is a
 //! **solid node**: it takes the wall condition with the normal of the
 //! nearest surface point, [`crate::core::boundary::walls::apply_wall_normal`].
 //! A node on a corner where the solid is convex (the brink of an overfall)
@@ -56,8 +57,8 @@ pub struct SolidWalls<const D: usize> {
     /// Per node: signed distance to the nearest solid, for the nodes of cut
     /// cells (infinite elsewhere; empty without solids).
     distance: Vec<f64>,
-    /// Elements of the cut cells.
-    pub cut_elements: Vec<u32>,
+    /// Elements of the cut cells and their open share of the element volume.
+    pub cut_elements: Vec<(u32, f64)>,
     /// Cell edge (m).
     h: f64,
 }
@@ -102,7 +103,7 @@ impl<const D: usize> SolidWalls<D> {
         // next to carved cells.
         let mut near = vec![false; nn];
         let mut of_cut = vec![false; nn];
-        let mut cut_elements = Vec::new();
+        let cut_elements = geo.carving.fractions.clone();
         for c in 0..mesh.cell_count() {
             if !mesh.kind(c).present() {
                 continue;
@@ -122,9 +123,6 @@ impl<const D: usize> SolidWalls<D> {
                     near[n] = true;
                     of_cut[n] |= geo.carving.cut[c];
                 }
-                if geo.carving.cut[c] {
-                    cut_elements.push((c * ns + s) as u32);
-                }
             }
         }
         let mut distance = vec![f64::INFINITY; nn];
@@ -135,7 +133,11 @@ impl<const D: usize> SolidWalls<D> {
             if of_cut[n] {
                 distance[n] = p.distance;
             }
-            if p.distance <= reach * h && !p.corner {
+            // On or inside the surface (round-off: a node on it may be a
+            // hair outside), or within `reach` of it in a cut cell: where
+            // the solid runs along grid lines it is the axis walls exactly.
+            let reach = if of_cut[n] { reach } else { 0.0 };
+            if p.distance <= (reach + 1e-6) * h && !p.corner {
                 nodes.push(SolidNode {
                     node: n as u32,
                     normal: p.normal,
