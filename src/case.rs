@@ -6,11 +6,17 @@ use anyhow::Context;
 use mpflow_solver::Scene;
 
 /// Shipped presets, by name, compiled into the binary.
-pub const PRESETS: [(&str, &str); 4] = [
+pub const PRESETS: [(&str, &str); 10] = [
     ("free-overfall", include_str!("../cases/free-overfall.toml")),
     ("uniform-channel", include_str!("../cases/uniform-channel.toml")),
     ("hydrostatic-column", include_str!("../cases/hydrostatic-column.toml")),
     ("dam-break", include_str!("../cases/dam-break.toml")),
+    ("trapezoid-at-rest", include_str!("../cases/trapezoid-at-rest.toml")),
+    ("slope-slide", include_str!("../cases/slope-slide.toml")),
+    ("broad-crested-weir", include_str!("../cases/broad-crested-weir.toml")),
+    ("sloped-channel", include_str!("../cases/sloped-channel.toml")),
+    ("dyke-overtopping", include_str!("../cases/dyke-overtopping.toml")),
+    ("free-overfall-polygon", include_str!("../cases/free-overfall-polygon.toml")),
 ];
 
 /// TOML text of a preset.

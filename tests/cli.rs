@@ -115,3 +115,72 @@ fn a_failed_run_writes_its_report_and_exits_non_zero() {
     let front = r["series"]["front_x"].as_array().unwrap();
     assert_eq!(front.len() as u64, step, "one sample per step before the failing one");
 }
+
+/// An ASCII STL of the box `[lo, hi]`, outward normals (12 triangles).
+fn stl_box(lo: [f64; 3], hi: [f64; 3], drop_last: bool) -> String {
+    let c = |i: usize| {
+        [
+            if i & 1 == 0 { lo[0] } else { hi[0] },
+            if i & 2 == 0 { lo[1] } else { hi[1] },
+            if i & 4 == 0 { lo[2] } else { hi[2] },
+        ]
+    };
+    // Faces as corner ids, counter-clockwise seen from outside.
+    let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+    let mut s = String::from("solid pier\n");
+    let mut tris: Vec<[usize; 3]> = quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect();
+    if drop_last {
+        tris.pop();
+    }
+    for t in tris {
+        s.push_str("facet normal 0 0 0\nouter loop\n");
+        for &i in &t {
+            let p = c(i);
+            s.push_str(&format!("vertex {} {} {}\n", p[0], p[1], p[2]));
+        }
+        s.push_str("endloop\nendfacet\n");
+    }
+    s + "endsolid pier\n"
+}
+
+/// A 3D scene with a pier read from an STL file next to it (and one
+/// extruded from a polygon) runs; an open or unreadable surface is refused
+/// naming the field.
+#[test]
+fn stl_solids_are_read_next_to_the_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = r#"
+        name = "pier"
+        dimension = 3
+        [mesh]
+        cell = 0.05
+        boxes = [{ min = [0.0, 0.0, 0.0], max = [1.0, 0.4, 0.5] }]
+        [time]
+        end = 0.01
+        [[water]]
+        min = [0.0, 0.0, 0.0]
+        max = [1.0, 0.2, 0.5]
+        [[solids]]
+        stl = "pier.stl"
+        [[solids]]
+        polygon = [[0.7, 0.2], [0.8, 0.2], [0.8, 0.3], [0.7, 0.3]]
+        extrude = { axis = "y", from = -0.1, to = 0.5 }
+    "#;
+    std::fs::write(dir.path().join("pier.toml"), scene).unwrap();
+    std::fs::write(dir.path().join("pier.stl"), stl_box([0.4, -0.1, 0.2], [0.55, 0.5, 0.32], false)).unwrap();
+    let path = dir.path().join("pier.toml");
+    let out = mpflow().arg("run").arg(&path).args(["--quiet", "--threads", "1"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    std::fs::write(dir.path().join("pier.stl"), stl_box([0.4, -0.1, 0.2], [0.55, 0.5, 0.32], true)).unwrap();
+    let out = mpflow().arg("run").arg(&path).args(["--quiet"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("solids[0].stl") && err.contains("closed"), "{err}");
+    std::fs::write(dir.path().join("pier.stl"), "not an stl").unwrap();
+    let out = mpflow().arg("run").arg(&path).args(["--quiet"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("solids[0].stl") && !err.contains("panicked"), "{err}");
+    std::fs::remove_file(dir.path().join("pier.stl")).unwrap();
+    let out = mpflow().arg("run").arg(&path).args(["--quiet"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("solids[0].stl") && err.contains("readable"), "{err}");
+}

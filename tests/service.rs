@@ -317,6 +317,22 @@ fn structured(cell: f64, end: Option<f64>) -> pb::CaseSpec {
     pb::CaseSpec { source: Some(pb::case_spec::Source::Scene(scene)), overrides: vec![] }
 }
 
+fn weir(overrides: &[&str]) -> pb::CaseSpec {
+    preset("broad-crested-weir", overrides)
+}
+
+/// The structured scene with a solid of these vertices.
+fn structured_solid(polygon: Vec<Vec<f64>>) -> pb::CaseSpec {
+    let mut case = structured(0.02, Some(0.01));
+    if let Some(pb::case_spec::Source::Scene(s)) = &mut case.source {
+        s.solids = vec![pb::SolidSpec {
+            polygon: polygon.into_iter().map(|xy| pb::Vertex { xy }).collect(),
+            ..Default::default()
+        }];
+    }
+    case
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_scenes_are_invalid_arguments() {
     let server = TestServer::start(|c| c.limits.max_sim_time = 10.0).await;
@@ -359,6 +375,48 @@ async fn malformed_scenes_are_invalid_arguments() {
         (Some(structured(0.0, Some(0.01))), "mesh.cell"),
         (Some(structured(0.02, None)), "time"),
         (Some(structured(f64::NAN, Some(0.01))), "mesh.cell"),
+        // Solids and friction (issue 12).
+        (Some(weir(&["solids.0.polygon=[[0.8, 0.0], [1.3, 0.0]]"])), "solids[0].polygon"),
+        (Some(weir(&["solids.0.polygon=[]"])), "solids[0].polygon"),
+        (Some(weir(&["solids.0.polygon=[[0.0, 0.0], [1.0, 0.3], [1.0, 0.0], [0.0, 0.3]]"])), "solids[0].polygon"),
+        (Some(weir(&["solids.0.polygon=[[0.8, 0.0], [1.3, 0.0], [1.3, 0.0], [0.8, 0.1]]"])), "solids[0].polygon"),
+        (Some(weir(&["solids.0.polygon=[[0.8, 0.0], [1.3, 0.0], [nan, 0.1]]"])), "solids[0].polygon[2][0]"),
+        (Some(weir(&["solids.0.polygon=[[0.8, 0.0], [1.3, 0.0], [inf, 0.1]]"])), "solids[0].polygon[2][0]"),
+        (Some(weir(&["solids.0.polygon=[[0.8, 0.0, 0.0], [1.3, 0.0], [1.3, 0.1]]"])), "solids[0].polygon[0]"),
+        (Some(weir(&["solids.0.polygon=[[5.0, 5.0], [6.0, 5.0], [6.0, 6.0]]"])), "solids[0].polygon"),
+        (Some(weir(&["solids.0.polygon=[[0.0, -5.0], [1.0, -5.0], [1.0, -4.0]]"])), "solids[0].polygon"),
+        (Some(weir(&["solids.0.polygon=[[0.8, 0.0], [1.3, 0.0], [1.05, 1e9]]"])), "solids[0].polygon[2][1]"),
+        (Some(weir(&["solids.0.polygon=\"triangle\""])), "solids[0].polygon"),
+        (Some(weir(&["solids.0.stl=\"weir.stl\""])), "solids[0]"),
+        (Some(weir(&["dimension=3", "solids.0.polygon=[]", "solids.0.stl=\"weir.stl\""])), "solids[0].stl"),
+        (Some(weir(&["solids.0.extrude={ axis = \"y\", from = 0.0, to = 0.3 }"])), "solids[0].extrude"),
+        (
+            Some(weir(&["dimension=3", "solids.0.extrude={ axis = \"y\", from = 0.3, to = 0.1 }"])),
+            "solids[0].extrude.to",
+        ),
+        (
+            Some(weir(&["dimension=3", "solids.0.extrude={ axis = \"w\", from = 0.0, to = 0.1 }"])),
+            "solids[0].extrude.axis",
+        ),
+        (Some(weir(&["solids.0.wall=\"sticky\""])), "solids[0].wall"),
+        (Some(weir(&["solids.0.shape=\"round\""])), "shape"),
+        (Some(weir(&["solids.0.friction={ manning = -0.01 }"])), "solids[0].friction.manning"),
+        (Some(weir(&["solids.0.friction={ manning = 0.01, roughness = 0.001 }"])), "solids[0].friction"),
+        (Some(weir(&["solids.0.friction={}"])), "solids[0].friction"),
+        (Some(weir(&["boundary.friction={ manning = nan }"])), "boundary.friction.manning"),
+        (Some(weir(&["boundary.friction={ roughness = 0.0 }"])), "boundary.friction.roughness"),
+        (Some(weir(&["boundary.friction={ manning = 5.0 }"])), "boundary.friction.manning"),
+        (Some(weir(&["boundary.solid_reach=-1"])), "boundary.solid_reach"),
+        (Some(weir(&["boundary.solid_method=\"voxels\""])), "boundary.solid_method"),
+        (Some(weir(&["inflow.0.discharge=-0.05"])), "inflow[0].discharge"),
+        (Some(weir(&["inflow.0.velocity=1.0"])), "inflow[0].discharge"),
+        (Some(weir(&["inflow.0.min_depth=2.0"])), "inflow[0].min_depth"),
+        (Some(weir(&["metrics.0.level=nan"])), "metrics[0].level"),
+        (Some(structured_solid(vec![vec![0.1, 0.0], vec![0.2, 0.0]])), "solids[0].polygon"),
+        (
+            Some(structured_solid(vec![vec![0.0, 0.0], vec![0.2, 0.2], vec![0.2, 0.0], vec![0.0, 0.2]])),
+            "solids[0].polygon",
+        ),
     ];
     assert!(cases.len() >= 20);
     for (i, (case, needle)) in cases.into_iter().enumerate() {

@@ -38,6 +38,13 @@ fn min_max(min: &[f64], max: &[f64]) -> Table {
     t
 }
 
+fn friction(f: &pb::FrictionSpec) -> Table {
+    let mut t = Table::new();
+    put_opt(&mut t, "manning", f.manning);
+    put_opt(&mut t, "roughness", f.roughness);
+    t
+}
+
 fn tables(items: Vec<Table>) -> Value {
     Value::Array(items.into_iter().map(Value::Table).collect())
 }
@@ -81,10 +88,37 @@ pub fn to_toml(s: &pb::Scene) -> String {
         }
         root.insert("time".into(), Value::Table(t));
     }
-    if !s.walls.is_empty() {
+    if !s.walls.is_empty() || s.friction.is_some() || !s.solid_method.is_empty() || s.solid_reach.is_some() {
         let mut t = Table::new();
         put_str(&mut t, "walls", &s.walls);
+        if let Some(f) = &s.friction {
+            t.insert("friction".into(), Value::Table(friction(f)));
+        }
+        put_str(&mut t, "solid_method", &s.solid_method);
+        put_opt(&mut t, "solid_reach", s.solid_reach);
         root.insert("boundary".into(), Value::Table(t));
+    }
+    if !s.solids.is_empty() {
+        let solids = s.solids.iter().map(|x| {
+            let mut t = Table::new();
+            if !x.polygon.is_empty() {
+                t.insert("polygon".into(), Value::Array(x.polygon.iter().map(|v| floats(&v.xy)).collect()));
+            }
+            if let Some(e) = &x.extrude {
+                let mut et = Table::new();
+                et.insert("axis".into(), Value::String(e.axis.clone()));
+                et.insert("from".into(), Value::Float(e.from));
+                et.insert("to".into(), Value::Float(e.to));
+                t.insert("extrude".into(), Value::Table(et));
+            }
+            put_str(&mut t, "stl", &x.stl);
+            put_str(&mut t, "wall", &x.wall);
+            if let Some(f) = &x.friction {
+                t.insert("friction".into(), Value::Table(friction(f)));
+            }
+            t
+        });
+        root.insert("solids".into(), tables(solids.collect()));
     }
     let water = s.water.iter().map(|w| {
         let mut t = min_max(&w.min, &w.max);
@@ -103,6 +137,8 @@ pub fn to_toml(s: &pb::Scene) -> String {
             t.insert("hydrograph".into(), Value::Array(rows));
         }
         put_str(&mut t, "stress", &o.stress);
+        put_opt(&mut t, "discharge", o.discharge);
+        put_opt(&mut t, "min_depth", o.min_depth);
         t
     });
     root.insert("inflow".into(), tables(inflow.collect()));
@@ -145,6 +181,8 @@ pub fn to_toml(s: &pb::Scene) -> String {
         put_opt(&mut t, "to", m.to);
         put_str(&mut t, "section", &m.section);
         put_opt(&mut t, "window", m.window);
+        put_floats(&mut t, "direction", &m.direction);
+        put_opt(&mut t, "level", m.level);
         t
     });
     root.insert("metrics".into(), tables(metrics.collect()));
@@ -172,5 +210,41 @@ mod tests {
         assert_eq!(scene.name, "column");
         assert_eq!(scene.water.len(), 1);
         assert_eq!(scene.dimension, 2);
+    }
+
+    #[test]
+    fn solids_friction_and_discharge_reach_the_scene() {
+        let msg = pb::Scene {
+            mesh: Some(pb::MeshSpec {
+                cell: 0.02,
+                boxes: vec![pb::BoxSpec { min: vec![0.0, 0.0], max: vec![1.0, 0.4] }],
+                thickness: None,
+            }),
+            time: Some(pb::TimeSpec { end: 0.01, ..Default::default() }),
+            solids: vec![pb::SolidSpec {
+                polygon: [[0.4, -0.1], [0.6, -0.1], [0.6, 0.1], [0.4, 0.1]]
+                    .iter()
+                    .map(|v| pb::Vertex { xy: v.to_vec() })
+                    .collect(),
+                wall: "no_slip".into(),
+                friction: Some(pb::FrictionSpec { manning: Some(0.02), roughness: None }),
+                ..Default::default()
+            }],
+            friction: Some(pb::FrictionSpec { manning: Some(0.012), roughness: None }),
+            inflow: vec![pb::InflowSpec {
+                face: "left".into(),
+                min: vec![0.0, 0.0],
+                max: vec![0.0, 0.3],
+                discharge: Some(0.05),
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let scene = mpflow_solver::Scene::from_toml_str(&to_toml(&msg)).unwrap();
+        assert_eq!(scene.solids.len(), 1);
+        assert_eq!(scene.solids[0].polygon[2], vec![0.6, 0.1]);
+        assert_eq!(scene.solids[0].friction.as_ref().unwrap().manning, Some(0.02));
+        assert_eq!(scene.boundary.friction.as_ref().unwrap().manning, Some(0.012));
+        assert_eq!(scene.inflow[0].discharge, Some(0.05));
     }
 }
