@@ -268,14 +268,15 @@ impl<const D: usize> WallFriction<D> {
                 continue;
             }
             let u = velocity[n];
-            let mut trial = u + accel[n] * dt;
+            let trial = u + accel[n] * dt;
             // Leaving the wall: no friction.
             if trial.dot(&f.normal) < -1e-9 * trial.norm() {
                 continue;
             }
             let cf = f.law.coefficient(self.g, self.depth(f, volume, &nc.full_volume));
-            friction_step(&mut trial, &u, &f.normal, cf, self.rho, f.area, m, dt);
-            accel[n] = (trial - u) / dt;
+            let mut slowed = trial;
+            friction_step(&mut slowed, &u, &f.normal, cf, self.rho, f.area, m, dt);
+            accel[n] += (slowed - trial) / dt;
         }
     }
 }

@@ -209,9 +209,11 @@ impl<const D: usize> SolidWalls<D> {
         for s in &self.nodes {
             let n = s.node as usize;
             if mass[n] > 0.0 && nc.inflow[n] == crate::core::boundary::NO_INFLOW {
-                let mut held = velocity[n] + accel[n] * dt;
+                let trial = velocity[n] + accel[n] * dt;
+                let mut held = trial;
                 self.apply(nc, s, &mut held);
-                accel[n] = (held - velocity[n]) / dt;
+                // What the wall took off (components it left are kept exactly).
+                accel[n] += (held - trial) / dt;
             }
         }
     }
