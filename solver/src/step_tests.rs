@@ -88,18 +88,43 @@ fn point_differences<const D: usize>(
     Some(d)
 }
 
+/// A water block in the lower part of a step, thrown up and left into the
+/// re-entrant corner under the upper bed: points cut the corner.
+fn corner_throw() -> Scene {
+    Scene::from_toml_str(
+        r#"
+        name = "corner"
+        [mesh]
+        cell = 0.01
+        boxes = [{ min = [0.0, 0.0], max = [0.3, 0.12] }, { min = [0.3, -0.1], max = [0.5, 0.12] }]
+        [particles]
+        per_element = 4
+        [time]
+        end = 1.0
+        [[water]]
+        min = [0.3, -0.06]
+        max = [0.36, 0.0]
+        velocity = [-2.0, 0.5]
+        "#,
+    )
+    .unwrap()
+}
+
 /// Runs the fast step beside the plain reference step ([`crate::core::reference`])
-/// for `steps` steps of `scene`, from the state the fast step reached when
-/// the water first left through an outflow; each step starts both from the
-/// same state. Every point's position, velocity and density must agree to
-/// round-off, and the steps compared must have exercised the rules.
-fn fast_step_matches_reference<const D: usize>(scene: &Scene, steps: usize) {
+/// for `steps` steps of `scene`, from the state the fast step reached after
+/// `warm_up` steps; each step starts both from the same state. Every point's
+/// position, velocity and density must agree to round-off. Returns what the
+/// steps compared did, and how many re-sorted the points.
+fn fast_step_matches_reference<const D: usize>(
+    scene: &Scene,
+    warm_up: impl Fn(&Simulation<D>) -> bool,
+    steps: usize,
+) -> (crate::core::reference::Events, usize) {
     use crate::core::reference;
     let mut sim = Simulation::<D>::from_scene(scene).unwrap();
-    let removed = |sim: &Simulation<D>| sim.boundaries().outflows.iter().map(|o| o.removed).sum::<u64>();
-    while removed(&sim) == 0 {
+    while !warm_up(&sim) {
         sim.step().unwrap();
-        assert!(sim.time() < 2.0, "no water reached an outflow");
+        assert!(sim.time() < 2.0, "the warm-up did not end");
     }
     let mut seen = reference::Events::default();
     let (mut sorted, mut worst) = (0, [0.0f64; 3]);
@@ -124,19 +149,37 @@ fn fast_step_matches_reference<const D: usize>(scene: &Scene, steps: usize) {
         seen.created += ev.created;
         sorted += ev.sorted as usize;
     }
-    println!("{D}D, {steps} steps: largest differences {worst:?}; {seen:?}, {sorted} sorts");
-    assert!(seen.projected > 0 && seen.clamped > 0 && seen.surface > 0, "rules not exercised: {seen:?}");
+    println!("{}, {D}D, {steps} steps: largest differences {worst:?}; {seen:?}, {sorted} sorts", scene.name);
+    (seen, sorted)
+}
+
+/// From the state the free overfall has when water first leaves through an
+/// outflow: inflow batches, two outflows, sorting, the density rules.
+fn overfall_matches_reference<const D: usize>(steps: usize) {
+    let mut scene = coarse_overfall();
+    scene.dimension = D;
+    let removed = |sim: &Simulation<D>| sim.boundaries().outflows.iter().map(|o| o.removed).sum::<u64>();
+    let (seen, sorted) = fast_step_matches_reference::<D>(&scene, |sim| removed(sim) > 0, steps);
+    assert!(seen.clamped > 0 && seen.surface > 0, "density rules not exercised: {seen:?}");
     assert!(seen.removed > 0 && seen.created > 0 && sorted > 0, "openings or sorting not exercised: {seen:?}");
 }
 
 #[test]
 fn fast_step_matches_the_reference_step_2d() {
-    fast_step_matches_reference::<2>(&coarse_overfall(), 400);
+    overfall_matches_reference::<2>(400);
 }
 
 #[test]
 fn fast_step_matches_the_reference_step_3d() {
-    let mut scene = coarse_overfall();
+    overfall_matches_reference::<3>(150);
+}
+
+#[test]
+fn fast_step_matches_the_reference_step_at_a_re_entrant_corner() {
+    let (seen, _) = fast_step_matches_reference::<2>(&corner_throw(), |_| true, 900);
+    assert!(seen.projected > 0, "no point cut the corner: {seen:?}");
+    let mut scene = corner_throw();
     scene.dimension = 3;
-    fast_step_matches_reference::<3>(&scene, 150);
+    let (seen, _) = fast_step_matches_reference::<3>(&scene, |_| true, 300);
+    assert!(seen.projected > 0, "no point cut the corner in 3D: {seen:?}");
 }

@@ -36,7 +36,7 @@ pub fn node_velocity<const D: usize>(
 /// `a = F / m + g` at every active node (zero where there is no mass), with
 /// `F` the sum of the force buffers of `acc` (internal force and
 /// tractions), walls applied to the step `dt` it makes from the node's
-/// velocity, inflow nodes given their inflow's acceleration `inflow_a(i)`.
+/// mapped velocity, inflow nodes given their inflow's acceleration `inflow_a(i)`.
 /// Every node a buffer wrote holds mass, so it is active.
 pub fn nodal_accelerations<const D: usize>(
     grid: &mut Grid<D>,
@@ -51,9 +51,9 @@ pub fn nodal_accelerations<const D: usize>(
     for a in acc {
         assert!(a.force.len() >= r.end, "force buffer shorter than the grid");
     }
-    let (mass, velocity) = (&grid.mass[r.clone()], &grid.velocity[r.clone()]);
-    let inputs = mass.par_iter().zip(velocity);
-    grid.accel[r].par_iter_mut().zip(inputs).enumerate().with_min_len(PAR_MIN).for_each(|(i, (out, (&m, v)))| {
+    let (mass, momentum) = (&grid.mass[r.clone()], &grid.momentum[r.clone()]);
+    let inputs = mass.par_iter().zip(momentum);
+    grid.accel[r].par_iter_mut().zip(inputs).enumerate().with_min_len(PAR_MIN).for_each(|(i, (out, (&m, p)))| {
         let n = lo + i;
         let mut a = if m > 0.0 {
             let mut f = Vector::<D>::zeros();
@@ -65,7 +65,9 @@ pub fn nodal_accelerations<const D: usize>(
         } else {
             Vector::<D>::zeros()
         };
-        nodes.apply_walls_to_acceleration(n, v, &mut a, dt);
+        if m > 0.0 {
+            nodes.apply_walls_to_acceleration(n, &(p / m), &mut a, dt);
+        }
         if nodes.inflow[n] != NO_INFLOW {
             a = inflow_a(nodes.inflow[n] as usize);
         }

@@ -115,8 +115,11 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
     // Nodal accelerations with the walls and the inflow history.
     let accel: Vec<Vector<D>> = (0..nn)
         .map(|nd| {
-            let mut a = if m[nd] > 0.0 { force[nd] / m[nd] + sim.gravity } else { Vector::<D>::zeros() };
-            nc.apply_walls_to_acceleration(nd, &u0[nd], &mut a, dt);
+            let mut a = Vector::<D>::zeros();
+            if m[nd] > 0.0 {
+                a = force[nd] / m[nd] + sim.gravity;
+                nc.apply_walls_to_acceleration(nd, &(mv[nd] / m[nd]), &mut a, dt);
+            }
             if nc.inflow[nd] != NO_INFLOW {
                 a = (inflow_v(nd, t1) - inflow_v(nd, t0)) / dt;
             }

@@ -13,9 +13,10 @@
 //! in contact (`v·n ≥ 0`) loses its normal component on a frictionless wall
 //! and all of it on a no-slip wall; a velocity leaving the wall (`v·n < 0`)
 //! is free. An acceleration is constrained through the velocity it leads to:
-//! `v + a Δt` is put through the same rule and `a` set to what makes it so,
-//! so a node at rest on a wall is held up by it and a node moving away is
-//! let go. At a corner each wall acts on its own axis. **Bilateral** contact
+//! the mapped velocity plus `a Δt` is put through the same rule and `a` set
+//! to what makes it so, so a node at rest on a wall is held up by it, a node
+//! moving away is let go, and points striking the wall lose their normal
+//! velocity. At a corner each wall acts on its own axis. **Bilateral** contact
 //! (the earlier condition, `boundary.contact = "bilateral"`) holds the normal
 //! component at zero both ways: water touching a wall or a ceiling stays on it.
 //!
@@ -167,13 +168,23 @@ impl NodeConditions {
         }
     }
 
-    /// The wall condition on the acceleration `a` of node `n` whose velocity
-    /// is `v` (conditions applied): the velocity `v + a Δt` it leads to is put
-    /// through [`NodeConditions::apply_walls`], and the constrained components
-    /// of `a` become what leads there.
+    /// The wall condition on the acceleration `a` of node `n` whose mapped
+    /// velocity (momentum over mass, no condition applied) is `v`.
+    ///
+    /// Separable contact: the velocity `v + a Δt` the node would reach is put
+    /// through [`NodeConditions::apply_walls`], and the constrained
+    /// components of `a` become what leads there. The mapped velocity carries
+    /// the points' own velocities, so a point moving into the wall loses its
+    /// normal velocity through the update `v_p += Δt Σ N a` (an inelastic
+    /// impact) instead of keeping it while the wall holds its node. Bilateral
+    /// contact zeroes the normal components of `a`, as before.
     #[inline]
     pub fn apply_walls_to_acceleration<const D: usize>(&self, n: usize, v: &Vector<D>, a: &mut Vector<D>, dt: f64) {
         if !self.on_wall(n) {
+            return;
+        }
+        if self.contact == Contact::Bilateral {
+            self.apply_walls(n, a);
             return;
         }
         let trial = v + *a * dt;
@@ -287,7 +298,8 @@ mod tests {
         let glue = NodeConditions::new(&m, WallKind::Slip, Contact::Bilateral);
         assert_eq!(apply(&glue, bed, v(1.0, 2.0)), v(1.0, 0.0), "bilateral: held both ways");
         // Accelerations through the velocity they lead to: at rest on the bed
-        // under gravity the bed holds; moving away, gravity may slow it.
+        // under gravity the bed holds; moving away, gravity may slow it;
+        // striking it, the normal velocity is taken out.
         let dt = 0.01;
         let mut a = v(0.5, -9.81);
         slip.apply_walls_to_acceleration(bed, &v(0.0, 0.0), &mut a, dt);
@@ -298,5 +310,11 @@ mod tests {
         let mut a = v(0.0, -9.81);
         slip.apply_walls_to_acceleration(bed, &v(0.0, 0.05), &mut a, dt);
         assert!((0.05 + a[1] * dt).abs() < 1e-15, "would reach the bed: stopped on it, a = {a:?}");
+        let mut a = v(0.0, -9.81);
+        slip.apply_walls_to_acceleration(bed, &v(1.0, -2.0), &mut a, dt);
+        assert_eq!(a, v(0.0, 2.0 / dt), "striking the bed: the normal velocity is removed");
+        let mut a = v(0.0, -9.81);
+        glue.apply_walls_to_acceleration(bed, &v(1.0, -2.0), &mut a, dt);
+        assert_eq!(a, v(0.0, 0.0), "bilateral: the acceleration is held, as before");
     }
 }
