@@ -145,6 +145,7 @@ fn fast_step_matches_reference<const D: usize>(
         seen.projected += ev.projected;
         seen.clamped += ev.clamped;
         seen.surface += ev.surface;
+        seen.detached += ev.detached;
         seen.removed += ev.removed;
         seen.created += ev.created;
         sorted += ev.sorted as usize;
@@ -177,7 +178,7 @@ fn fast_step_matches_the_reference_step_3d() {
 #[test]
 fn fast_step_matches_the_reference_step_at_a_re_entrant_corner() {
     let (seen, _) = fast_step_matches_reference::<2>(&corner_throw(), |_| true, 900);
-    assert!(seen.projected > 0, "no point cut the corner: {seen:?}");
+    assert!(seen.projected > 0 && seen.detached > 0, "no point cut the corner or flew off: {seen:?}");
     let mut scene = corner_throw();
     scene.dimension = 3;
     let (seen, _) = fast_step_matches_reference::<3>(&scene, |_| true, 300);

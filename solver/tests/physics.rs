@@ -212,3 +212,98 @@ fn cancel_flag_stops_the_run() {
     assert!(matches!(err.error, SolverError::Cancelled { .. }));
     assert_eq!(err.report.and_then(|r| r.failure).map(|f| f.kind), Some("cancelled".to_string()));
 }
+
+/// A block of water thrown up at 2.5 m/s in a closed box hits the ceiling
+/// (at about 1.8 m/s, t ≈ 0.07 s) and falls back: separable walls let it
+/// go. With the bilateral walls of before, the water that reached the
+/// ceiling stays on it.
+#[test]
+fn water_thrown_at_the_ceiling_falls_back() {
+    let throw = |contact: &str| {
+        let scene = Scene::from_toml_str(&format!(
+            r#"
+            name = "throw"
+            [mesh]
+            cell = 0.01
+            boxes = [{{ min = [0.0, 0.0], max = [0.2, 0.2] }}]
+            [boundary]
+            contact = "{contact}"
+            [time]
+            end = 0.15
+            [[water]]
+            min = [0.05, 0.02]
+            max = [0.15, 0.06]
+            stress = "zero"
+            velocity = [0.0, 2.5]
+            "#
+        ))
+        .unwrap();
+        let (sim, report) = run_to_end::<2>(&scene);
+        let p = sim.particles();
+        let near_ceiling = p.x.iter().filter(|x| x[1] > 0.19).count() as f64 / p.len() as f64;
+        (near_ceiling, report)
+    };
+    let (stuck, r) = throw("separable");
+    let (glued, _) = throw("bilateral");
+    println!("within a cell of the ceiling at 0.15 s: separable {stuck:.3}, bilateral {glued:.3} of the water");
+    assert!(r.mass.balance_error < 1e-12);
+    assert!(stuck < 0.02, "{:.1} % of the water still on the ceiling", stuck * 100.0);
+    assert!(glued > 0.03 && glued > 4.0 * stuck, "the bilateral control should hold water on the ceiling ({glued:.3})");
+}
+
+/// A droplet far from any wall, a few points in one cell: detached, it
+/// moves with its own velocity under gravity alone, and its density says no
+/// pressure.
+#[test]
+fn a_lone_droplet_flies_ballistically() {
+    let scene = Scene::from_toml_str(
+        r#"
+        name = "droplet"
+        [mesh]
+        cell = 0.01
+        boxes = [{ min = [0.0, 0.0], max = [0.4, 0.4] }]
+        [time]
+        end = 0.1
+        [[water]]
+        min = [0.101, 0.201]
+        max = [0.103, 0.203]
+        stress = "zero"
+        velocity = [1.0, 0.5]
+        "#,
+    )
+    .unwrap();
+    let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
+    let centroid = |sim: &Simulation<2>| {
+        let p = sim.particles();
+        p.x.iter().fold(nalgebra::Vector2::zeros(), |s, x| s + x) / p.len() as f64
+    };
+    let c0 = centroid(&sim);
+    mpflow_solver::run_simulation(&scene, &mut sim, &mut Silent, &AtomicBool::new(false)).unwrap();
+    let (t, c) = (sim.time(), centroid(&sim));
+    let want = c0 + nalgebra::Vector2::new(1.0 * t, 0.5 * t - 0.5 * G * t * t);
+    let dt = sim.last_dt().0;
+    println!("droplet after {t} s: {c:?}, ballistic {want:?}, {} points", sim.particles().len());
+    // Symplectic Euler lags the parabola by g t dt / 2.
+    assert!((c - want).norm() < G * t * dt, "off the parabola by {:e} m", (c - want).norm());
+    assert!(sim.particles().density.iter().all(|&r| r == 1000.0), "a droplet carries no pressure");
+}
+
+/// The shipped dam break run to 2 s: several impacts on both walls and the
+/// sloshing after them, spray included. It must not stop, must keep its mass,
+/// and must not gain energy: a closed box with frictionless walls only loses
+/// it (to viscosity, to impacts). Two minutes on two cores: run with
+/// `cargo test --release -p mpflow-solver --test physics -- --ignored`.
+#[test]
+#[ignore]
+fn dam_break_sloshes_to_two_seconds() {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../cases/dam-break.toml")).unwrap();
+    let scene = Scene::from_toml_str(&text).unwrap().with_overrides(&["time.end=2.0"]).unwrap();
+    let report = mpflow_solver::run(&scene, &mut Silent, &AtomicBool::new(false)).expect("the dam break runs to 2 s");
+    let e = &report.series["energy"];
+    let (e0, e_end) = (e[0][1], e.last().unwrap()[1]);
+    let peak_after_impact = e.iter().filter(|s| s[0] > 0.3).map(|s| s[1]).fold(0.0, f64::max);
+    println!("energy {e0:.3} J at 0, {e_end:.3} J at 2 s, at most {peak_after_impact:.3} J after 0.3 s");
+    assert!(report.mass.balance_error < 1e-12);
+    assert!(peak_after_impact < e0, "energy grew: {peak_after_impact} J against {e0} J at the start");
+    assert!(e_end < 0.8 * e0, "the sloshing should have lost energy: {e_end} of {e0} J");
+}

@@ -217,6 +217,9 @@ pub struct Elements {
     pub strain: Vec<f64>,
     /// Whether the element counts as filled this step (see [`crate::core::force::classify`]).
     pub filled: Vec<bool>,
+    /// Whether the element holds detached water (spray) this step: every
+    /// node nearly empty (see [`crate::core::force::classify`]).
+    pub detached: Vec<bool>,
     /// `1 / (1 + Δε_vol)`, the density factor of the step
     /// ([`crate::core::strain::element_densities`]).
     pub compression: Vec<f64>,
@@ -238,6 +241,7 @@ impl Elements {
             edge_mass: vec![[0.0; MAX_EDGES]; n],
             strain: vec![0.0; n],
             filled: vec![false; n],
+            detached: vec![false; n],
             compression: vec![1.0; n],
             smoothed_density: vec![0.0; n],
             active: Span::full(n),

@@ -49,43 +49,63 @@ impl IntegrationRule {
     }
 }
 
-/// Marks the filled elements of this step. An element holding water is
-/// filled when its point volume reaches the rule's threshold, or when it is
-/// not at the free surface — every node's fill ratio (mapped point volume
-/// over the node's share of element volume) is at least `surface_fill` — or
-/// when it lies next to an outflow opening (`outlet`). The surface test is
-/// Anura3D's: only elements that hold free-surface points are integrated at
-/// the points, so the count of points an interior element happens to hold as
-/// the point lattice crosses the grid does not switch its integration.
-/// Filled elements are Gauss-integrated, smoothed, and hold no free-surface points.
-#[allow(clippy::too_many_arguments)]
+/// Marks the filled and the detached elements of this step.
+///
+/// An element holding water is **filled** when its point volume reaches the
+/// rule's threshold, or when it is not at the free surface — every node's
+/// fill ratio (mapped point volume over the node's share of element volume)
+/// is at least `fills.surface` — or when it lies next to an outflow opening
+/// (`outlet`). The surface test is Anura3D's: only elements that hold
+/// free-surface points are integrated at the points, so the count of points
+/// an interior element happens to hold as the point lattice crosses the grid
+/// does not switch its integration. Filled elements are Gauss-integrated,
+/// smoothed, and hold no free-surface points.
+///
+/// An element holding water is **detached** when every node's fill ratio is
+/// below `fills.detached`: its points are spray, alone or nearly alone
+/// around their nodes, with no bulk to push them. The point pass then moves
+/// them with the nodal velocity (for an isolated point, its own velocity
+/// plus gravity and any wall contact: ballistic) and gives them no pressure.
 pub fn classify<const D: usize>(
     mesh: &GridMesh<D>,
     rule: &IntegrationRule,
     outlet: &[bool],
     node_volume: &[f64],
     full_volume: &[f64],
-    surface_fill: f64,
+    fills: Fills,
     elems: &mut Elements,
 ) {
     // Outside the active slots there are no points: nothing is filled there.
-    // `filled` was written last step over at most the slots active then.
+    // `filled` and `detached` were written last step over at most the slots active then.
     let r = elems.active.range();
     let lo = r.start;
     let (before, now) = (elems.classified, elems.active);
     zero_outside(&mut elems.filled, before, now, false);
+    zero_outside(&mut elems.detached, before, now, false);
     elems.classified = now;
     let volume = &elems.volume;
-    elems.filled[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, f)| {
+    let out = elems.filled[r.clone()].par_iter_mut().zip(elems.detached[r].par_iter_mut());
+    out.enumerate().with_min_len(PAR_MIN).for_each(|(i, (f, det))| {
         let e = lo + i;
         let v = volume[e];
-        *f = v > 0.0
-            && (v >= rule.filled_volume
-                || outlet[e]
-                || mesh.element_nodes(e)[..=D]
-                    .iter()
-                    .all(|&n| full_volume[n] <= 0.0 || node_volume[n] >= surface_fill * full_volume[n]));
+        let nodes = mesh.element_nodes(e);
+        let fill_at_least =
+            |share: f64| nodes[..=D].iter().all(|&n| full_volume[n] <= 0.0 || node_volume[n] >= share * full_volume[n]);
+        *f = v > 0.0 && (v >= rule.filled_volume || outlet[e] || fill_at_least(fills.surface));
+        *det = v > 0.0
+            && !*f
+            && nodes[..=D].iter().all(|&n| full_volume[n] > 0.0 && node_volume[n] < fills.detached * full_volume[n]);
     });
+}
+
+/// The nodal fill ratios that classify an element: at least `surface` at
+/// every node, no free surface; below `detached` at every node, spray.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fills {
+    /// Fill ratio from which a node is not at the free surface.
+    pub surface: f64,
+    /// Fill ratio under which a node is nearly empty.
+    pub detached: f64,
 }
 
 /// Scatters `−Σ_e Bᵀ σ_e w_e` of every element holding points into the

@@ -128,6 +128,7 @@ pub fn point_pass<const D: usize>(
     covers(inp.node_volume, nn, "node volumes");
     covers(inp.full_volume, nn, "full node volumes");
     covers(&elems.filled, ne, "filled elements");
+    covers(&elems.detached, ne, "detached elements");
     covers(&elems.compression, ne, "element compression");
     covers(&elems.smoothed_density, ne, "smoothed densities");
     flags.clear();
@@ -228,6 +229,7 @@ unsafe fn move_block<const D: usize>(inp: &PointPassInputs<'_, D>, b: Block<'_, 
     let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
     let (velocity, accel, filled, compression, smoothed) =
         (inp.velocity, inp.accel, &elems.filled[..], &elems.compression[..], &elems.smoothed_density[..]);
+    let detached = &elems.detached[..];
     let (dt, smooth_pressure, free_surface_fill) = (inp.dt, inp.smooth_pressure, inp.free_surface_fill);
     let n = b.x.len();
     assert!(
@@ -249,8 +251,17 @@ unsafe fn move_block<const D: usize>(inp: &PointPassInputs<'_, D>, b: Block<'_, 
             let nd = mesh.element_nodes_unchecked(e);
             (nd, gather(velocity, &nd, lw), gather(accel, &nd, lw), *at(filled, e))
         };
-        // The velocity update (its nodal side is the momentum remap), then the move.
-        *v += an * dt;
+        // A detached point (spray) takes the nodal velocity (for a point
+        // alone around its nodes, its own plus gravity and wall contact);
+        // the others are updated from the nodal accelerations (the nodal side
+        // of this update is the momentum remap). Then the move.
+        // SAFETY: `e` is an element of `mesh`, see above.
+        let spray = !filled && unsafe { *at(detached, e) };
+        if spray {
+            *v = vn;
+        } else {
+            *v += an * dt;
+        }
         let to = *x + vn * dt;
 
         let mut r = if smooth_pressure && filled {
@@ -260,8 +271,10 @@ unsafe fn move_block<const D: usize>(inp: &PointPassInputs<'_, D>, b: Block<'_, 
             // SAFETY: `e` is an element of `mesh`, see above.
             water.compress(*rho, unsafe { *at(compression, e) })
         };
-        // The fill ratio (three divisions) is only needed in partly filled elements.
-        if !filled
+        if spray {
+            r = water.detached();
+        } else if !filled
+            // The fill ratio (three divisions) is only needed in partly filled elements.
             // SAFETY: `e` is an element of `mesh`, see above.
             && matches!(unsafe { mesh.element_kind_unchecked(e) }, CellKind::Domain)
             && at_free_surface(fill_ratio(inp, &nd, lw), free_surface_fill)

@@ -12,7 +12,7 @@
 use nalgebra::SMatrix;
 
 use crate::core::boundary::walls::{destination, Destination};
-use crate::core::boundary::NO_INFLOW;
+use crate::core::boundary::{NodeConditions, NO_INFLOW};
 use crate::core::mesh::{simplices_per_cell, CellKind, Location, Vector};
 use crate::core::particles::{Particles, SortScratch};
 use crate::core::water::at_free_surface;
@@ -27,6 +27,8 @@ pub(crate) struct Events {
     pub clamped: usize,
     /// Points whose compression the free-surface rule dropped.
     pub surface: usize,
+    /// Points in detached elements (spray), moved with the nodal velocity.
+    pub detached: usize,
     /// Points removed by outflows.
     pub removed: usize,
     /// Points created by inflows.
@@ -63,15 +65,18 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         ev_mass[l.elem] += p.mass[i];
     }
     let inflow_v = |nd: usize, t: f64| sim.bounds.inflows[nc.inflow[nd] as usize].velocity(t);
-    let node_velocity = |nd: usize, mom: &Vector<D>, t: f64| {
+    let node_velocity = |nd: usize, mom: &Vector<D>, held: Option<u8>, t: f64| {
         let mut u = if m[nd] > 0.0 { mom / m[nd] } else { Vector::<D>::zeros() };
-        nc.apply_walls(nd, &mut u);
+        match held {
+            Some(mask) => NodeConditions::hold(mask, &mut u),
+            None => nc.apply_walls(nd, &mut u),
+        }
         if nc.inflow[nd] != NO_INFLOW {
             u = inflow_v(nd, t);
         }
         u
     };
-    let u0: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv[nd], t0)).collect();
+    let u0: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv[nd], None, t0)).collect();
 
     // Which elements are filled (Gauss-integrated, smoothed, no free surface).
     let opt = &sim.options;
@@ -84,6 +89,17 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
                     || mesh.element_nodes(e)[..=D]
                         .iter()
                         .all(|&nd| nc.full_volume[nd] <= 0.0 || vol[nd] >= opt.free_surface_fill * nc.full_volume[nd]))
+        })
+        .collect();
+
+    // Which elements hold detached water (spray): every node nearly empty.
+    let detached: Vec<bool> = (0..ne)
+        .map(|e| {
+            ev_vol[e] > 0.0
+                && !filled[e]
+                && mesh.element_nodes(e)[..=D]
+                    .iter()
+                    .all(|&nd| nc.full_volume[nd] > 0.0 && vol[nd] < opt.detached_fill * nc.full_volume[nd])
         })
         .collect();
 
@@ -112,13 +128,15 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         out.apply_traction(mesh, &water, sim.g, dt, cell_volume, &mut force);
     }
 
-    // Nodal accelerations with the walls and the inflow history.
+    // Nodal accelerations with the walls (which decide the axes they hold
+    // for the step) and the inflow history.
+    let mut held = vec![0u8; nn];
     let accel: Vec<Vector<D>> = (0..nn)
         .map(|nd| {
             let mut a = Vector::<D>::zeros();
             if m[nd] > 0.0 {
                 a = force[nd] / m[nd] + sim.gravity;
-                nc.apply_walls_to_acceleration(nd, &(mv[nd] / m[nd]), &mut a, dt);
+                held[nd] = nc.apply_walls_to_acceleration(nd, &(mv[nd] / m[nd]), &mut a, dt);
             }
             if nc.inflow[nd] != NO_INFLOW {
                 a = (inflow_v(nd, t1) - inflow_v(nd, t0)) / dt;
@@ -129,15 +147,25 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
 
     // Point velocities, then the classical MUSL remap of the updated momentum.
     let mut mv1 = vec![Vector::<D>::zeros(); nn];
+    let mut v1 = p.v.clone();
     for (i, l) in locs.iter().enumerate() {
         for j in 0..=D {
-            p.v[i] += accel[l.nodes[j]] * (dt * l.weights[j]);
+            v1[i] += accel[l.nodes[j]] * (dt * l.weights[j]);
         }
         for j in 0..=D {
-            mv1[l.nodes[j]] += p.v[i] * (p.mass[i] * l.weights[j]);
+            mv1[l.nodes[j]] += v1[i] * (p.mass[i] * l.weights[j]);
         }
     }
-    let u1: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv1[nd], t1)).collect();
+    let u1: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv1[nd], Some(held[nd]), t1)).collect();
+    // Detached points take the nodal velocity, the others keep their update.
+    for (i, l) in locs.iter().enumerate() {
+        p.v[i] = if detached[l.elem] {
+            ev.detached += 1;
+            (0..=D).fold(Vector::<D>::zeros(), |s, j| s + u1[l.nodes[j]] * l.weights[j])
+        } else {
+            v1[i]
+        };
+    }
 
     // Volumetric strain increments, smoothed over the filled elements.
     let mut strain = vec![0.0; ne];
@@ -172,7 +200,9 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         if rho != before * factor {
             ev.clamped += 1;
         }
-        if !filled[e] && mesh.kind(l.cell) == CellKind::Domain {
+        if detached[e] {
+            rho = water.detached();
+        } else if !filled[e] && mesh.kind(l.cell) == CellKind::Domain {
             let fill: f64 = (0..=D)
                 .map(|j| {
                     let nd = l.nodes[j];

@@ -7,7 +7,7 @@
 
 use crate::core::boundary::Boundaries;
 use crate::core::fields::{Accum, Elements, Grid};
-use crate::core::force::{classify, internal_force, IntegrationRule};
+use crate::core::force::{classify, internal_force, Fills, IntegrationRule};
 use crate::core::geometry::Geometry;
 use crate::core::locations::Locations;
 use crate::core::mapping::{map_new_points, map_to_grid, reduce_mapping};
@@ -36,6 +36,9 @@ pub struct Options {
     pub pressure_smoothing: bool,
     /// Nodal fill ratio below which a point of a partly filled element is on the free surface.
     pub free_surface_fill: f64,
+    /// Nodal fill ratio below which every node of an element is nearly empty
+    /// and its points are detached (spray); 0 switches detachment off.
+    pub detached_fill: f64,
     /// Reorder the points by cell every this many steps (0: never).
     pub sort_interval: usize,
 }
@@ -99,6 +102,9 @@ pub struct Simulation<const D: usize> {
     pub(crate) grid: Grid<D>,
     pub(crate) elems: Elements,
     pub(crate) acc: Vec<Accum<D>>,
+    /// Per node, the axes the walls held this step (decided with the
+    /// accelerations, kept by the remapped velocity).
+    held: Vec<u8>,
     smoothing: SmoothingScratch,
     sort: SortScratch<D>,
     flags: Vec<u8>,
@@ -154,6 +160,7 @@ impl<const D: usize> Simulation<D> {
             grid: Grid::new(nodes),
             elems: Elements::new(slots),
             acc: (0..threads).map(|_| Accum::new(nodes, slots)).collect(),
+            held: vec![0; nodes],
             smoothing: SmoothingScratch::new(nodes),
             sort: SortScratch::default(),
             flags: Vec::new(),
@@ -301,10 +308,10 @@ impl<const D: usize> Simulation<D> {
             map_to_grid(mesh, particles, locs, acc);
         }
         let (nodes, inflows) = (&bounds.nodes, &bounds.inflows);
-        let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t0));
+        let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, None, n, m, p, |i| inflows[i].velocity(t0));
         reduce_mapping(acc, grid, elems, velocity);
-        let fill = self.options.free_surface_fill;
-        classify(mesh, &self.rule, &self.outlet, &grid.volume, &nodes.full_volume, fill, elems);
+        let fills = Fills { surface: self.options.free_surface_fill, detached: self.options.detached_fill };
+        classify(mesh, &self.rule, &self.outlet, &grid.volume, &nodes.full_volume, fills, elems);
     }
 
     /// Internal force with mixed integration, into the force buffers.
@@ -328,15 +335,16 @@ impl<const D: usize> Simulation<D> {
         }
         let inflows = &bounds.inflows;
         let inflow_a = |i: usize| (inflows[i].velocity(t1) - inflows[i].velocity(t0)) / dt;
-        nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, dt, inflow_a);
+        nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, dt, &mut self.held, inflow_a);
     }
 
     /// The momentum the points map back once their velocities are updated,
     /// from their consistent mass matrix, and the nodal velocities from it.
     #[inline(never)]
     fn momentum_remap(&mut self, t1: f64, dt: f64) {
-        let (nodes, inflows) = (&self.bounds.nodes, &self.bounds.inflows);
-        let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t1));
+        let (nodes, inflows, held) = (&self.bounds.nodes, &self.bounds.inflows, &self.held);
+        let velocity =
+            |n: usize, m, p: &Vector<D>| node_velocity(nodes, Some(held[n]), n, m, p, |i| inflows[i].velocity(t1));
         remap_momentum(&self.geo.mesh, &self.elems, dt, &mut self.acc, &mut self.grid, velocity);
     }
 

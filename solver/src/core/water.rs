@@ -18,6 +18,8 @@
 //!   of a partly filled element whose nodal fill ratio is below the scene's
 //!   threshold carries no pressure: a compressed density is reset to ρ0, an
 //!   expanded one is kept.
+//! * **Spray** ([`Water::detached`]): a point of a detached element (every
+//!   node nearly empty) has no bulk around it and no pressure: density ρ0.
 
 use nalgebra::SMatrix;
 
@@ -93,6 +95,13 @@ impl Water {
         } else {
             rho
         }
+    }
+
+    /// Density of a detached point (spray, see
+    /// [`crate::core::force::classify`]): no bulk around it, so no pressure.
+    #[inline(always)]
+    pub fn detached(&self) -> f64 {
+        self.rho0
     }
 
     /// Viscous (deviatoric) stress `2 μ dev(sym L)` of a velocity gradient `L`.

@@ -171,6 +171,7 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         strain_smoothing: i.strain_smoothing.then_some(i.smoothing_weight),
         pressure_smoothing: i.pressure_smoothing,
         free_surface_fill: scene.material.free_surface_fill,
+        detached_fill: scene.material.detached_fill,
         sort_interval: i.sort_interval,
     };
     let band = &scene.stability.density_band;

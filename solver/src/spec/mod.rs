@@ -124,6 +124,11 @@ pub struct MaterialSpec {
     /// free surface and gets zero pressure.
     #[serde(default = "default_free_surface_fill")]
     pub free_surface_fill: f64,
+    /// Nodal fill ratio below which every node of an element is nearly empty:
+    /// its points are detached (spray) and move with the nodal velocity,
+    /// without pressure. 0 switches it off.
+    #[serde(default = "default_detached_fill")]
+    pub detached_fill: f64,
 }
 
 /// How many material points each element starts with.
@@ -353,6 +358,9 @@ fn default_bulk_modulus() -> f64 {
 fn default_free_surface_fill() -> f64 {
     0.75
 }
+fn default_detached_fill() -> f64 {
+    0.15
+}
 fn default_ppe() -> usize {
     4
 }
@@ -404,6 +412,7 @@ impl Default for MaterialSpec {
             bulk_modulus: default_bulk_modulus(),
             cavitation_pressure: 0.0,
             free_surface_fill: default_free_surface_fill(),
+            detached_fill: default_detached_fill(),
         }
     }
 }

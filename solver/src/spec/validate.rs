@@ -66,6 +66,13 @@ impl Scene {
             return Err(invalid("material.cavitation_pressure", m.cavitation_pressure, "above −bulk_modulus"));
         }
         finite("material.free_surface_fill", m.free_surface_fill, 0.0, 1.0, "0 to 1")?;
+        finite(
+            "material.detached_fill",
+            m.detached_fill,
+            0.0,
+            m.free_surface_fill,
+            "0 to material.free_surface_fill (a detached node is at the free surface)",
+        )?;
         let ppe = self.particles.per_element;
         let supported = crate::core::seeding::supported_counts(d);
         if !supported.contains(&ppe) {

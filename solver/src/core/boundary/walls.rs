@@ -140,61 +140,89 @@ impl NodeConditions {
         (self.wall_below[n] | self.wall_above[n]) != 0
     }
 
-    /// The wall condition on a nodal velocity (see the module doc).
+    /// The axes of node `n` on which a wall holds the velocity `v`, as bits:
+    /// a wall is in contact unless `v` leaves it (separable) or always
+    /// (bilateral); a no-slip wall in contact holds every axis.
     #[inline]
-    pub fn apply_walls<const D: usize>(&self, n: usize, v: &mut Vector<D>) {
+    pub fn contact_mask<const D: usize>(&self, n: usize, v: &Vector<D>) -> u8 {
         let (below, above) = (self.wall_below[n], self.wall_above[n]);
         if (below | above) == 0 {
-            return;
+            return 0;
         }
-        let separable = self.contact == Contact::Separable;
-        // Per constrained axis: in contact unless the velocity leaves the solid.
-        let mut touching = false;
-        for d in 0..D {
-            let (b, a) = (below & (1 << d) != 0, above & (1 << d) != 0);
-            if !(b || a) {
-                continue;
+        let mask = if self.contact == Contact::Bilateral {
+            below | above
+        } else {
+            let mut m = 0;
+            for d in 0..D {
+                let bit = 1 << d;
+                if (below & bit != 0 && v[d] <= 0.0) || (above & bit != 0 && v[d] >= 0.0) {
+                    m |= bit;
+                }
             }
-            let contact = !separable || (b && v[d] <= 0.0) || (a && v[d] >= 0.0);
-            if contact {
-                touching = true;
-                if self.walls == WallKind::Slip {
+            m
+        };
+        if mask != 0 && self.walls == WallKind::NoSlip {
+            (1 << D) - 1
+        } else {
+            mask
+        }
+    }
+
+    /// Zeroes the components of `v` on the axes of `mask`.
+    #[inline]
+    pub fn hold<const D: usize>(mask: u8, v: &mut Vector<D>) {
+        if mask != 0 {
+            for d in 0..D {
+                if mask & (1 << d) != 0 {
                     v[d] = 0.0;
                 }
             }
         }
-        if touching && self.walls == WallKind::NoSlip {
-            *v = Vector::<D>::zeros();
-        }
     }
 
-    /// The wall condition on the acceleration `a` of node `n` whose mapped
-    /// velocity (momentum over mass, no condition applied) is `v`.
-    ///
-    /// Separable contact: the velocity `v + a Δt` the node would reach is put
-    /// through [`NodeConditions::apply_walls`], and the constrained
-    /// components of `a` become what leads there. The mapped velocity carries
-    /// the points' own velocities, so a point moving into the wall loses its
-    /// normal velocity through the update `v_p += Δt Σ N a` (an inelastic
-    /// impact) instead of keeping it while the wall holds its node. Bilateral
-    /// contact zeroes the normal components of `a`, as before.
+    /// The wall condition on a nodal velocity, deciding contact from the
+    /// velocity itself (see the module doc).
     #[inline]
-    pub fn apply_walls_to_acceleration<const D: usize>(&self, n: usize, v: &Vector<D>, a: &mut Vector<D>, dt: f64) {
+    pub fn apply_walls<const D: usize>(&self, n: usize, v: &mut Vector<D>) {
+        Self::hold(self.contact_mask(n, v), v);
+    }
+
+    /// The wall condition of a step on the acceleration `a` of node `n`
+    /// whose mapped velocity (momentum over mass, no condition applied) is
+    /// `v`; returns the axes held, which the velocity remapped at the end of
+    /// the step keeps held ([`NodeConditions::hold`]), so that contact is
+    /// decided once per step.
+    ///
+    /// Separable contact is decided on the velocity `v + a Δt` the node would
+    /// reach; on the held axes `a` becomes what brings the mapped velocity to
+    /// zero. The mapped velocity carries the points' own velocities, so a
+    /// point moving into the wall loses its normal velocity through the
+    /// update `v_p += Δt Σ N a` (an inelastic impact) instead of keeping it
+    /// while the wall holds its node. Bilateral contact zeroes the normal
+    /// components of `a`, as before.
+    #[inline]
+    pub fn apply_walls_to_acceleration<const D: usize>(
+        &self,
+        n: usize,
+        v: &Vector<D>,
+        a: &mut Vector<D>,
+        dt: f64,
+    ) -> u8 {
         if !self.on_wall(n) {
-            return;
+            return 0;
         }
         if self.contact == Contact::Bilateral {
-            self.apply_walls(n, a);
-            return;
+            let mask = self.contact_mask(n, a);
+            Self::hold(mask, a);
+            return mask;
         }
-        let trial = v + *a * dt;
-        let mut held = trial;
-        self.apply_walls(n, &mut held);
+        let mask = self.contact_mask(n, &(v + *a * dt));
         for d in 0..D {
-            if held[d] != trial[d] {
-                a[d] = (held[d] - v[d]) / dt;
+            if mask & (1 << d) != 0 {
+                a[d] = -v[d] / dt;
             }
         }
+        mask
     }
 }
 
@@ -311,8 +339,14 @@ mod tests {
         slip.apply_walls_to_acceleration(bed, &v(0.0, 0.05), &mut a, dt);
         assert!((0.05 + a[1] * dt).abs() < 1e-15, "would reach the bed: stopped on it, a = {a:?}");
         let mut a = v(0.0, -9.81);
-        slip.apply_walls_to_acceleration(bed, &v(1.0, -2.0), &mut a, dt);
+        assert_eq!(slip.apply_walls_to_acceleration(bed, &v(1.0, -2.0), &mut a, dt), 0b10);
         assert_eq!(a, v(0.0, 2.0 / dt), "striking the bed: the normal velocity is removed");
+        // The remapped velocity keeps the axes held at the acceleration,
+        // whatever its sign: a node pressed onto a wall does not leave it on
+        // the momentum it has left over.
+        let mut u = v(0.3, 1e-9);
+        NodeConditions::hold(0b10, &mut u);
+        assert_eq!(u, v(0.3, 0.0));
         let mut a = v(0.0, -9.81);
         glue.apply_walls_to_acceleration(bed, &v(1.0, -2.0), &mut a, dt);
         assert_eq!(a, v(0.0, 0.0), "bilateral: the acceleration is held, as before");
