@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use mpflow::server::proto::simulations_client::SimulationsClient;
 use mpflow::server::proto::{self as pb, job_event::Event, JobState};
+use mpflow::server::store::Database;
 use mpflow::server::{serve, Config};
 use tokio::sync::oneshot;
 use tonic::transport::Channel;
@@ -30,7 +31,7 @@ impl TestServer {
     async fn start(tweak: impl FnOnce(&mut Config)) -> TestServer {
         let dir = tempfile::tempdir().unwrap();
         let mut config = Config::new(dir.path().join("data"));
-        config.db_path = dir.path().join("jobs.db");
+        config.db = Database::Sqlite(dir.path().join("jobs.db"));
         config.threads = Some(1);
         config.poll_interval = Duration::from_millis(100);
         config.progress_interval = Duration::from_millis(50);
@@ -479,7 +480,7 @@ fn spawn_server(data: &Path) -> Child {
     let addr = free_port();
     let log = std::fs::OpenOptions::new().create(true).append(true).open(data.join("server.log")).unwrap();
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_mpflow"))
-        .args(["serve", "--listen", &addr.to_string(), "--threads", "1"])
+        .args(["serve", "--listen", &addr.to_string(), "--threads", "1", "--lease-seconds", "2"])
         .arg("--data-dir")
         .arg(data)
         .env("MPFLOW_LOG", "info")

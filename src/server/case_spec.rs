@@ -2,6 +2,8 @@
 //!
 //! Order matters for a server that must never fall over on bad input:
 //!
+//! 0. every string and list of the request is held against its size limit
+//!    ([`super::limits`]), before anything is parsed;
 //! 1. the text is parsed and validated by the solver (every field, with its
 //!    allowed range), then the overrides are applied and validated again;
 //! 2. a cheap size estimate from the bounding box rejects scenes that would
@@ -14,7 +16,9 @@
 use mpflow_solver::{Plan, Scene, SceneError, SolverError};
 
 use super::config::Limits;
+use super::limits::{self, TooLong};
 use super::proto as pb;
+use super::status::{truncate, MAX_ECHO};
 
 /// Why a case was refused. Each message names the field at fault and what is allowed.
 #[derive(Debug, thiserror::Error)]
@@ -22,6 +26,9 @@ pub enum CaseError {
     /// No source was given.
     #[error("case: set one of case.preset, case.scene_toml or case.scene")]
     Missing,
+    /// A request field is over its size limit.
+    #[error(transparent)]
+    TooLong(#[from] TooLong),
     /// The preset name is not a shipped one.
     #[error("case.preset = {name:?} is not a preset: expected one of {known}")]
     UnknownPreset {
@@ -55,6 +62,7 @@ impl CaseError {
     pub fn field(&self) -> Option<&str> {
         match self {
             CaseError::Missing => Some("case"),
+            CaseError::TooLong(e) => Some(&e.field),
             CaseError::UnknownPreset { .. } => Some("case.preset"),
             CaseError::Scene(e) => e.field(),
             CaseError::Setup(SolverError::Scene(e)) => e.field(),
@@ -81,10 +89,11 @@ pub struct Resolved {
 pub fn parse(spec: Option<&pb::CaseSpec>, limits: &Limits) -> Result<(Scene, String), CaseError> {
     use pb::case_spec::Source;
     let spec = spec.ok_or(CaseError::Missing)?;
+    limits::case(spec)?;
     let (text, source) = match spec.source.as_ref().ok_or(CaseError::Missing)? {
         Source::Preset(name) => {
             let text = crate::case::preset(name).ok_or_else(|| CaseError::UnknownPreset {
-                name: name.clone(),
+                name: truncate(name, MAX_ECHO),
                 known: crate::case::PRESETS.iter().map(|p| p.0).collect::<Vec<_>>().join(", "),
             })?;
             (text.to_string(), format!("preset {name}"))
@@ -94,6 +103,7 @@ pub fn parse(spec: Option<&pb::CaseSpec>, limits: &Limits) -> Result<(Scene, Str
     };
     let scene =
         Scene::from_toml_str(&text)?.with_overrides(&spec.overrides).map_err(|e| full_key(e, &spec.overrides))?;
+    limits::bytes("name", &scene.name, limits::SCENE_NAME)?;
     precheck(&scene, limits)?;
     Ok((scene, source))
 }
@@ -241,5 +251,9 @@ mod tests {
         assert_eq!(parse(None, &l).unwrap_err().field(), Some("case"));
         let e = parse(Some(&preset("dam-break", &["mesh.size=3"])), &l).unwrap_err();
         assert_eq!(e.field(), Some("mesh.size"), "{e}");
+        let long_name = format!("name=\"{}\"", "n".repeat(200));
+        let e = parse(Some(&preset("dam-break", &[long_name.as_str()])), &l).unwrap_err();
+        assert_eq!(e.field(), Some("name"), "{e}");
+        assert!(e.to_string().contains("128 bytes"), "{e}");
     }
 }

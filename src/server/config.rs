@@ -7,18 +7,22 @@ use std::time::Duration;
 
 use clap::Args;
 
+use super::store::Database;
+
 /// Flags of `mpflow serve`.
 #[derive(Args, Debug, Clone)]
 pub struct ServeArgs {
-    /// Address to listen on (gRPC, plaintext HTTP/2).
+    /// Address to listen on (gRPC over HTTP/2; plaintext unless --tls-cert is given).
     #[arg(long, env = "MPFLOW_LISTEN", default_value = "127.0.0.1:50051")]
     pub listen: SocketAddr,
     /// Directory for the database and the result files.
     #[arg(long, env = "MPFLOW_DATA_DIR", default_value = "mpflow-data")]
     pub data_dir: PathBuf,
-    /// SQLite database file (default: DATA_DIR/mpflow.db).
-    #[arg(long, env = "MPFLOW_DB")]
-    pub db: Option<PathBuf>,
+    /// The job database: an SQLite file (default: DATA_DIR/mpflow.db), or a
+    /// `postgres://USER:PASSWORD@HOST:PORT/DB?sslmode=…` URL whose queue any
+    /// number of servers on any machines share.
+    #[arg(long, env = "MPFLOW_DB", hide_env_values = true)]
+    pub db: Option<String>,
     /// Jobs run at the same time. The default, 1, runs one job at a time on
     /// all cores: the solver already spreads each step over every core, so two
     /// jobs side by side each run at half speed and both finish later than
@@ -50,6 +54,39 @@ pub struct ServeArgs {
     /// Shortest interval between two progress events of a job, in milliseconds.
     #[arg(long, env = "MPFLOW_PROGRESS_INTERVAL_MS", default_value_t = 200)]
     pub progress_interval_ms: u64,
+    /// Lease of a running job, in seconds: the server renews it by a heartbeat;
+    /// once it expires (the server died) any server re-queues the job.
+    #[arg(long, env = "MPFLOW_LEASE_SECONDS", default_value_t = 10.0, value_parser = lease_seconds)]
+    pub lease_seconds: f64,
+    /// This server's name in the job database (must differ between live
+    /// servers sharing it). With a fixed id, a restart re-queues the jobs it
+    /// held at once; by default every process gets a new id (HOST-PID-RANDOM)
+    /// and its jobs are re-queued when their leases expire.
+    #[arg(long, env = "MPFLOW_SERVER_ID")]
+    pub server_id: Option<String>,
+    /// PEM certificate chain: serve gRPC over TLS (with --tls-key).
+    #[arg(long, env = "MPFLOW_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "MPFLOW_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+}
+
+/// `--lease-seconds`: 1 to 86400 s.
+fn lease_seconds(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if (1.0..=86_400.0).contains(&v) => Ok(v),
+        _ => Err("expected seconds, 1 to 86400".into()),
+    }
+}
+
+/// Certificate and key files for TLS.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    /// PEM certificate chain.
+    pub cert: PathBuf,
+    /// PEM private key.
+    pub key: PathBuf,
 }
 
 /// Per-job limits, checked at submission against the solver's plan.
@@ -68,8 +105,8 @@ pub struct Limits {
 pub struct Config {
     /// Listen address (used by [`crate::server::run_blocking`]; tests bind their own).
     pub listen: SocketAddr,
-    /// Database file.
-    pub db_path: PathBuf,
+    /// The job database.
+    pub db: Database,
     /// Directory of result files.
     pub data_dir: PathBuf,
     /// Concurrent jobs.
@@ -90,6 +127,18 @@ pub struct Config {
     pub poll_interval: Duration,
     /// How long shutdown waits for running jobs to stop.
     pub shutdown_grace: Duration,
+    /// Lease of a running job (renewed every [`Config::heartbeat`]).
+    pub lease: Duration,
+    /// This server's id in the database (None: a new one per process).
+    pub server_id: Option<String>,
+    /// How often a watcher polls the store for a job another server runs.
+    pub watch_poll: Duration,
+    /// Dry runs planned at once (each on a blocking thread); more wait.
+    pub planners: usize,
+    /// How long a dry run waits for a planning slot before RESOURCE_EXHAUSTED.
+    pub planning_wait: Duration,
+    /// TLS certificate and key, when serving over TLS.
+    pub tls: Option<TlsFiles>,
 }
 
 impl Config {
@@ -98,7 +147,7 @@ impl Config {
         let data_dir = data_dir.into();
         Config {
             listen: ([127, 0, 0, 1], 50051).into(),
-            db_path: data_dir.join("mpflow.db"),
+            db: Database::Sqlite(data_dir.join("mpflow.db")),
             data_dir,
             workers: 1,
             threads: None,
@@ -109,7 +158,20 @@ impl Config {
             progress_interval: Duration::from_millis(200),
             poll_interval: Duration::from_secs(1),
             shutdown_grace: Duration::from_secs(5),
+            lease: Duration::from_secs(10),
+            server_id: None,
+            watch_poll: Duration::from_millis(100),
+            planners: 2,
+            planning_wait: Duration::from_secs(2),
+            tls: None,
         }
+    }
+
+    /// How often the leases of running jobs are renewed (and expired ones
+    /// looked for): a third of the lease, at most a second, so a cancel
+    /// requested on another server is seen within a second.
+    pub fn heartbeat(&self) -> Duration {
+        (self.lease / 3).min(Duration::from_secs(1)).max(Duration::from_millis(50))
     }
 }
 
@@ -117,7 +179,7 @@ impl From<ServeArgs> for Config {
     fn from(a: ServeArgs) -> Config {
         let mut c = Config::new(a.data_dir.clone());
         c.listen = a.listen;
-        c.db_path = a.db.unwrap_or_else(|| a.data_dir.join("mpflow.db"));
+        c.db = a.db.as_deref().map_or_else(|| Database::Sqlite(a.data_dir.join("mpflow.db")), Database::parse);
         c.workers = a.workers.max(1);
         c.threads = a.threads.filter(|&n| n > 0);
         c.queue_limit = a.queue_limit;
@@ -129,6 +191,9 @@ impl From<ServeArgs> for Config {
         c.max_attempts = a.max_attempts.max(1);
         c.token = a.token.filter(|t| !t.is_empty());
         c.progress_interval = Duration::from_millis(a.progress_interval_ms);
+        c.lease = Duration::from_secs_f64(a.lease_seconds);
+        c.server_id = a.server_id.filter(|s| !s.trim().is_empty());
+        c.tls = a.tls_cert.zip(a.tls_key).map(|(cert, key)| TlsFiles { cert, key });
         c
     }
 }

@@ -34,7 +34,7 @@ fn timestamp(ms: i64) -> prost_types::Timestamp {
 }
 
 /// A job, with its live progress when it is running.
-pub fn job(r: &JobRecord, progress: Option<&Progress>) -> pb::Job {
+pub fn job(r: &JobRecord, progress: Option<&pb::Progress>) -> pb::Job {
     pb::Job {
         id: r.id.to_string(),
         state: state(r.state) as i32,
@@ -48,10 +48,11 @@ pub fn job(r: &JobRecord, progress: Option<&Progress>) -> pb::Job {
         created_at: Some(timestamp(r.created_ms)),
         started_at: r.started_ms.map(timestamp),
         finished_at: r.finished_ms.map(timestamp),
-        progress: if r.state == State::Running { progress.map(self::progress) } else { None },
+        progress: if r.state == State::Running { progress.copied() } else { None },
         planned_steps: r.planned_steps,
         planned_peak_particles: r.planned_peak,
         cancel_requested: r.cancel_requested && r.state == State::Running,
+        server_id: r.owner.clone().unwrap_or_default(),
     }
 }
 

@@ -14,23 +14,31 @@
 //! watcher waiting for it) holds it, so nothing has to be cleaned up when a
 //! job ends. The database stays the source of truth; the hub only adds what
 //! happens between two database writes.
+//!
+//! The state is fed by this server's worker when the job runs here, or by a
+//! follower ([`super::follow`]) that polls the store when another server runs
+//! it: watchers read the same channel either way.
 
 use std::collections::HashMap;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, Weak};
 
-use mpflow_solver::{Progress, SectionSample};
 use tokio::sync::watch;
+
+use super::proto as pb;
 
 /// The live part of a job.
 #[derive(Debug, Clone, Default)]
 pub struct LiveState {
-    /// A worker has claimed the job.
+    /// Counts the runs of the job seen here: a new run starts a new generation
+    /// (its sections start from none), so watchers never mix two runs.
+    pub generation: u64,
+    /// A worker (here or on another server) has claimed the job.
     pub running: bool,
     /// Latest progress.
-    pub progress: Option<Progress>,
-    /// Every section sample so far, in order.
-    pub sections: Vec<Arc<SectionSample>>,
+    pub progress: Option<pb::Progress>,
+    /// Every section profile of the current run so far, in order.
+    pub sections: Vec<Arc<pb::SectionProfile>>,
     /// The job has left RUNNING (final, or back in the queue): read the store.
     pub ended: bool,
 }
@@ -38,22 +46,42 @@ pub struct LiveState {
 /// One live job.
 #[derive(Debug)]
 pub struct LiveJob {
+    /// Job id.
+    pub id: i64,
     /// Raised to stop the solver at its next step.
     pub cancel: Arc<AtomicBool>,
-    /// Raised with `cancel` by CancelJob: the stop is the client's, not a
-    /// shutdown's, so the job ends CANCELLED instead of going back to the queue.
+    /// Raised with `cancel` by a cancel request (here or through the store):
+    /// the stop is the client's, not a shutdown's, so the job ends CANCELLED
+    /// instead of going back to the queue.
     pub user_cancel: AtomicBool,
+    /// Raised with `cancel` when this server lost the job's lease (another
+    /// server now runs it): the stopped run stores nothing.
+    pub lost: AtomicBool,
+    /// A worker of this server runs the job.
+    pub local: AtomicBool,
+    /// A follower task feeds [`LiveJob::state`] from the store.
+    pub following: AtomicBool,
     /// Latest state; watchers subscribe to it.
     pub state: watch::Sender<LiveState>,
 }
 
 impl LiveJob {
-    fn new() -> LiveJob {
+    fn new(id: i64) -> LiveJob {
         LiveJob {
+            id,
             cancel: Arc::new(AtomicBool::new(false)),
             user_cancel: AtomicBool::new(false),
+            lost: AtomicBool::new(false),
+            local: AtomicBool::new(false),
+            following: AtomicBool::new(false),
             state: watch::Sender::new(LiveState::default()),
         }
+    }
+
+    /// Stops the run at its next step because a client cancelled it.
+    pub fn cancel_by_client(&self) {
+        self.user_cancel.store(true, Ordering::SeqCst);
+        self.cancel.store(true, Ordering::SeqCst);
     }
 }
 
@@ -73,7 +101,7 @@ impl Hub {
         if jobs.len() > 64 {
             jobs.retain(|_, w| w.strong_count() > 0);
         }
-        let job = Arc::new(LiveJob::new());
+        let job = Arc::new(LiveJob::new(id));
         jobs.insert(id, Arc::downgrade(&job));
         job
     }
@@ -83,10 +111,10 @@ impl Hub {
         self.jobs.lock().unwrap_or_else(|p| p.into_inner()).get(&id).and_then(Weak::upgrade)
     }
 
-    /// Every live job that is running (for shutdown).
+    /// Every job a worker of this server runs (for shutdown and the heartbeat).
     pub fn running(&self) -> Vec<Arc<LiveJob>> {
         let jobs = self.jobs.lock().unwrap_or_else(|p| p.into_inner());
-        jobs.values().filter_map(Weak::upgrade).filter(|j| j.state.borrow().running).collect()
+        jobs.values().filter_map(Weak::upgrade).filter(|j| j.local.load(Ordering::SeqCst)).collect()
     }
 }
 
@@ -100,6 +128,8 @@ mod tests {
         let a = hub.get_or_create(1);
         assert!(Arc::ptr_eq(&a, &hub.get_or_create(1)));
         a.state.send_modify(|s| s.running = true);
+        assert!(hub.running().is_empty(), "running elsewhere is not running here");
+        a.local.store(true, Ordering::SeqCst);
         assert_eq!(hub.running().len(), 1);
         drop(a);
         assert!(hub.get(1).is_none());

@@ -5,33 +5,47 @@
 //! | module | concern |
 //! |---|---|
 //! | [`config`] | flags and environment → [`Config`] |
+//! | [`tls`] | the certificate and key of `--tls-cert` / `--tls-key` |
 //! | [`auth`] | optional bearer token (an interceptor) |
 //! | [`service`] | the `mpflow.v1.Simulations` RPCs |
+//! | [`limits`] | size limits on every request field |
 //! | [`case_spec`], [`scene_message`] | a request's case → a checked, costed scene |
-//! | [`store`] | jobs in SQLite: durable state, atomic claims, restart recovery |
+//! | [`store`] | jobs in SQLite or PostgreSQL: durable state, atomic claims, leases, results |
 //! | [`worker`] | the pool that claims jobs and runs the solver off the async runtime |
-//! | [`live`] | progress, profiles and cancel flags of running jobs |
+//! | [`lease`] | the heartbeat: leases, cancels from other servers, jobs of dead servers |
+//! | [`live`] | progress, profiles and cancel flags of jobs being watched or run |
+//! | [`relay`] | live state across servers, through the store |
 //! | [`convert`] | solver and store types → API messages |
-//! | [`status`] | errors → gRPC statuses |
-//! | [`shutdown`] | SIGINT / SIGTERM |
+//! | [`status`] | errors → gRPC statuses, with echoed input capped |
+//! | [`shutdown`] | SIGINT / SIGTERM and the [`shutdown::Shutdown`] listener |
 //! | [`health_probe`] | `mpflow health`, the container's health check |
 //!
-//! [`serve`] wires them together: open the store and recover jobs a crash
-//! left RUNNING, start the workers, serve Simulations + health + reflection
-//! until the shutdown future resolves, then stop in order (refuse new work,
-//! cancel and re-queue running jobs, end watch streams, close the database).
+//! [`serve`] wires them together: open the store and re-queue the jobs this
+//! server held in an earlier life, start the workers and the heartbeat,
+//! serve Simulations + health + reflection until the shutdown future
+//! resolves, then stop in order ([`Shared::begin_shutdown`]: refuse new work,
+//! cancel and re-queue running jobs, end watch streams; then close the database).
+//!
+//! Any number of servers may share one database (PostgreSQL on any machines,
+//! an SQLite file on one): each claims jobs under its own id with a lease
+//! that its heartbeat renews, and a job whose server dies goes back to the
+//! queue when the lease expires.
 
 pub mod auth;
 pub mod case_spec;
 pub mod config;
 pub mod convert;
 pub mod health_probe;
+pub mod lease;
+pub mod limits;
 pub mod live;
+pub mod relay;
 pub mod scene_message;
 pub mod service;
 pub mod shutdown;
 pub mod status;
 pub mod store;
+pub mod tls;
 pub mod worker;
 
 use std::future::Future;
@@ -39,7 +53,7 @@ use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 
 use tokio::net::TcpListener;
-use tokio::sync::{watch, Notify};
+use tokio::sync::{Notify, Semaphore};
 use tokio_stream::wrappers::TcpListenerStream;
 use tracing::{info, warn};
 
@@ -76,26 +90,53 @@ pub enum ServeError {
     /// The transport failed.
     #[error("gRPC transport: {0}")]
     Transport(#[from] tonic::transport::Error),
+    /// The TLS certificate or key could not be read.
+    #[error(transparent)]
+    Tls(#[from] tls::TlsError),
+    /// The server id is not usable.
+    #[error("--server-id {0:?}: expected 1 to 128 bytes")]
+    ServerId(String),
 }
 
 /// State shared by the service and the workers.
 pub struct Shared {
     /// Settings.
     pub config: Config,
-    /// The job database.
+    /// The job database (shared with any other servers on it).
     pub store: store::Store,
     /// Live jobs.
     pub hub: live::Hub,
     /// Wakes an idle worker when a job is queued.
     pub wake: Notify,
-    /// True once shutdown has begun.
-    pub shutdown: watch::Sender<bool>,
+    /// This server's id in the store (the owner of the leases it holds).
+    pub server_id: String,
+    /// Permits to plan a case (bounds the dry runs running at once).
+    pub planning: Arc<Semaphore>,
+    /// Begins shutdown (see [`Shared::begin_shutdown`]).
+    shutdown: shutdown::Trigger,
     /// Threads the solver runs on.
     pub pool: Arc<rayon::ThreadPool>,
     throughput: Mutex<f64>,
 }
 
 impl Shared {
+    /// A listener for shutdown.
+    pub fn shutdown(&self) -> shutdown::Shutdown {
+        self.shutdown.subscribe()
+    }
+
+    /// Begins shutdown, the one place that does: new submissions are refused,
+    /// watch streams end, workers stop claiming, and every job running here
+    /// is stopped through its cancel flag (the workers re-queue them).
+    pub fn begin_shutdown(&self) {
+        if self.shutdown.fire() {
+            info!("shutting down: stopping running jobs");
+        }
+        for job in self.hub.running() {
+            job.cancel.store(true, Ordering::SeqCst);
+        }
+    }
+
     /// Particle-steps per second of recent runs (for run-time estimates).
     pub fn throughput(&self) -> f64 {
         *self.throughput.lock().unwrap_or_else(|p| p.into_inner())
@@ -109,34 +150,58 @@ impl Shared {
     }
 }
 
+/// A new server id: this host's name, the process id and a random part.
+fn default_server_id() -> String {
+    use std::hash::{BuildHasher, Hasher};
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "host".into());
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_nanos());
+    format!("{}-{}-{:06x}", status::truncate(&host, 64), std::process::id(), h.finish() & 0xff_ffff)
+}
+
 /// Runs the server on `listener` until `stop` resolves, then shuts down.
 pub async fn serve(
     config: Config,
     listener: TcpListener,
     stop: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
-    let results = config.data_dir.join("results");
-    std::fs::create_dir_all(&results).map_err(|source| ServeError::DataDir { path: results.clone(), source })?;
-    if let Some(parent) = config.db_path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|source| ServeError::DataDir { path: parent.into(), source })?;
+    let server_id = config.server_id.clone().unwrap_or_else(default_server_id);
+    if server_id.is_empty() || server_id.len() > 128 {
+        return Err(ServeError::ServerId(status::truncate(&server_id, 64)));
     }
-    let store = store::Store::open(&config.db_path).await?;
-    let recovered = store.recover(config.max_attempts).await?;
-    if recovered.requeued + recovered.failed > 0 {
+    let tls = config.tls.as_ref().map(tls::load).transpose()?;
+    if let store::Database::Sqlite(path) = &config.db {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|source| ServeError::DataDir { path: parent.into(), source })?;
+        }
+    }
+    let store = store::Store::open(&config.db).await?;
+    // Jobs this server id held when its previous process died; the jobs of
+    // other live servers are theirs (their leases are renewed), those of dead
+    // ones go back once their leases expire.
+    let mine = store.release_owned(&server_id, config.max_attempts).await?;
+    let expired = store.reap(config.max_attempts).await?;
+    if mine.requeued + mine.failed + expired.requeued + expired.failed > 0 {
         warn!(
-            requeued = recovered.requeued,
-            failed = recovered.failed,
+            requeued = mine.requeued + expired.requeued,
+            failed = mine.failed + expired.failed,
             max_attempts = config.max_attempts,
-            "jobs left RUNNING by an earlier server process"
+            "jobs left RUNNING by a server process that died"
         );
     }
     let pool = Arc::new(solver_pool(config.threads, config.workers)?);
-    let (shutdown, _) = watch::channel(false);
     let ctx = Arc::new(Shared {
         store: store.clone(),
         hub: live::Hub::default(),
         wake: Notify::new(),
-        shutdown,
+        server_id,
+        planning: Arc::new(Semaphore::new(config.planners.max(1))),
+        shutdown: shutdown::Trigger::default(),
         pool: pool.clone(),
         throughput: Mutex::new(2.0e6),
         config,
@@ -144,13 +209,17 @@ pub async fn serve(
     let addr = listener.local_addr().ok();
     info!(
         ?addr,
-        db = %ctx.config.db_path.display(),
+        server_id = %ctx.server_id,
+        db = %ctx.config.db.describe(),
         workers = ctx.config.workers,
         solver_threads = pool.current_num_threads(),
         auth = ctx.config.token.is_some(),
+        tls = tls.is_some(),
+        lease_seconds = ctx.config.lease.as_secs_f64(),
         "serving"
     );
 
+    let keeper = tokio::spawn(lease::keeper(ctx.clone()));
     let mut workers = tokio::task::JoinSet::new();
     for n in 0..ctx.config.workers {
         workers.spawn(worker::worker(ctx.clone(), n));
@@ -174,43 +243,44 @@ pub async fn serve(
         auth::BearerAuth::new(ctx.config.token.as_deref()),
     );
 
-    // On the stop signal: refuse new work, stop the running jobs (they go back
-    // to the queue), end watch streams; the transport then drains and returns.
+    // On the stop signal: begin shutdown (refuse new work, stop the running
+    // jobs, end watch streams) and report NOT_SERVING; the transport then
+    // drains and returns.
     let stopper = {
         let ctx = ctx.clone();
         let health = health.clone();
         tokio::spawn(async move {
             stop.await;
-            info!("shutting down: stopping running jobs");
-            ctx.shutdown.send_replace(true);
+            ctx.begin_shutdown();
             health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
             health.set_service_status("mpflow.v1.Simulations", tonic_health::ServingStatus::NotServing).await;
-            for job in ctx.hub.running() {
-                job.cancel.store(true, Ordering::SeqCst);
-            }
         })
     };
-    let mut stopped = ctx.shutdown.subscribe();
-    let transport = tonic::transport::Server::builder()
+    let mut stopped = ctx.shutdown();
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(identity) = tls {
+        builder = builder.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))?;
+    }
+    let transport = builder
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
         .add_service(api)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move {
-            let _ = stopped.wait_for(|s| *s).await;
-        });
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async move { stopped.recv().await });
     let grace = ctx.config.shutdown_grace;
     let result = transport.await;
     // The transport returns once shutdown began (or it failed: stop the jobs too).
-    ctx.shutdown.send_replace(true);
-    for job in ctx.hub.running() {
-        job.cancel.store(true, Ordering::SeqCst);
-    }
+    ctx.begin_shutdown();
     stopper.abort();
     let drained = tokio::time::timeout(grace, async { while workers.join_next().await.is_some() {} }).await;
     if drained.is_err() {
-        warn!(grace_seconds = grace.as_secs_f64(), "jobs did not stop in time; they are re-queued at the next start");
+        warn!(
+            grace_seconds = grace.as_secs_f64(),
+            "jobs did not stop in time; they are re-queued when their leases expire"
+        );
     }
+    // Leases are kept until the workers have re-queued their jobs.
+    keeper.abort();
     store.close().await;
     info!("stopped");
     Ok(result?)

@@ -1,42 +1,142 @@
-//! Errors as gRPC statuses, with messages a person can act on.
+//! Errors as gRPC statuses, with messages a person can act on, and never
+//! larger than a client accepts.
 //!
 //! | error | status |
 //! |---|---|
-//! | a bad scene, override or request field ([`CaseError`]) | `INVALID_ARGUMENT`, naming the field and the allowed range |
+//! | a bad scene, override or request field ([`CaseError`], [`TooLong`]) | `INVALID_ARGUMENT`, naming the field and the allowed range |
 //! | an unknown job id | `NOT_FOUND` |
-//! | the queue is full | `RESOURCE_EXHAUSTED` |
+//! | an idempotency key used for another case | `ALREADY_EXISTS` |
+//! | the queue is full, the planners are busy | `RESOURCE_EXHAUSTED` |
 //! | a result of an unfinished job, a cancel of a finished one | `FAILED_PRECONDITION` |
 //! | the server is stopping | `UNAVAILABLE` (retry against the restarted server) |
 //! | a database failure ([`StoreError`]) | `INTERNAL` (logged) |
 //!
-//! A bad scene's field is also sent as the `mpflow-field` response metadata,
-//! for clients that want to highlight it.
+//! A bad field is also sent as the `mpflow-field` response metadata, for
+//! clients that want to highlight it.
+//!
+//! **Echoed input is capped.** Messages quote what the client sent (an
+//! unknown key, a bad value, the line of TOML that failed to parse). gRPC
+//! carries the message in the `grpc-message` header, and C-core clients
+//! (Python grpcio) refuse a response whose headers pass their limit, reporting
+//! RESOURCE_EXHAUSTED instead of the real error. So [`bounded`], applied to
+//! every status the API returns, shortens every run of non-blank text to
+//! [`MAX_ECHO`] bytes (noting the full length) and the whole message to
+//! [`MAX_MESSAGE`] bytes, and caps `mpflow-field` likewise. Field names of
+//! the schema are far shorter than the cap, so they always arrive whole.
 
+use std::fmt::Write as _;
+
+use tonic::metadata::MetadataValue;
 use tonic::Status;
 
 use super::case_spec::CaseError;
+use super::limits::TooLong;
 use super::store::StoreError;
+
+/// The most bytes of any one echoed value in a message or in `mpflow-field`.
+pub const MAX_ECHO: usize = 200;
+/// The most bytes of a status message.
+pub const MAX_MESSAGE: usize = 768;
+/// Metadata key naming the field at fault.
+pub const FIELD_KEY: &str = "mpflow-field";
+
+/// The longest prefix of `s` of at most `max` bytes that ends on a character boundary.
+fn prefix(s: &str, max: usize) -> &str {
+    if s.len() <= max {
+        return s;
+    }
+    let mut end = max;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    &s[..end]
+}
+
+/// `s` cut to at most `max` bytes (plus a marker saying how long it was).
+pub fn truncate(s: &str, max: usize) -> String {
+    if s.len() <= max {
+        return s.to_string();
+    }
+    format!("{}...({} bytes)", prefix(s, max), s.len())
+}
+
+/// Shortens each run of non-blank text longer than [`MAX_ECHO`] bytes, then
+/// the whole message to [`MAX_MESSAGE`] bytes.
+pub fn cap_message(msg: &str) -> String {
+    if msg.len() <= MAX_ECHO {
+        return msg.to_string();
+    }
+    let mut out = String::with_capacity(msg.len().min(MAX_MESSAGE + 64));
+    let mut rest = msg;
+    while !rest.is_empty() && out.len() <= MAX_MESSAGE {
+        let end = rest.find(char::is_whitespace).unwrap_or(rest.len());
+        let (word, tail) = rest.split_at(end);
+        if word.len() > MAX_ECHO {
+            let _ = write!(out, "{}...({} bytes)", prefix(word, MAX_ECHO), word.len());
+        } else {
+            out.push_str(word);
+        }
+        let blank = tail.find(|c: char| !c.is_whitespace()).unwrap_or(tail.len());
+        out.push_str(prefix(&tail[..blank], 8));
+        rest = &tail[blank..];
+    }
+    if out.len() > MAX_MESSAGE || !rest.is_empty() {
+        let total = msg.len();
+        let mut cut = prefix(&out, MAX_MESSAGE - 40).to_string();
+        let _ = write!(cut, "...(message of {total} bytes cut)");
+        out = cut;
+    }
+    out
+}
+
+/// A status with its message and `mpflow-field` capped (see the module doc).
+pub fn bounded(status: Status) -> Status {
+    let needs_cap = status.message().len() > MAX_ECHO
+        || status.metadata().get(FIELD_KEY).is_some_and(|v| v.as_bytes().len() > MAX_ECHO);
+    if !needs_cap {
+        return status;
+    }
+    let mut metadata = status.metadata().clone();
+    if let Some(field) = metadata.get(FIELD_KEY).and_then(|v| v.to_str().ok()).map(str::to_string) {
+        metadata.remove(FIELD_KEY);
+        if let Ok(v) = MetadataValue::try_from(truncate(&field, MAX_ECHO)) {
+            metadata.insert(FIELD_KEY, v);
+        }
+    }
+    Status::with_metadata(status.code(), cap_message(status.message()), metadata)
+}
+
+/// INVALID_ARGUMENT about `field`, with `mpflow-field` set.
+pub fn invalid_field(field: &str, message: String) -> Status {
+    let mut status = Status::invalid_argument(cap_message(&message));
+    if let Ok(v) = MetadataValue::try_from(truncate(field, MAX_ECHO)) {
+        status.metadata_mut().insert(FIELD_KEY, v);
+    }
+    status
+}
 
 /// A refused case.
 pub fn invalid_case(e: &CaseError) -> Status {
-    let mut status = Status::invalid_argument(e.to_string());
-    if let Some(field) = e.field() {
-        if let Ok(v) = field.parse() {
-            status.metadata_mut().insert("mpflow-field", v);
-        }
+    match e.field() {
+        Some(field) => invalid_field(field, e.to_string()),
+        None => Status::invalid_argument(cap_message(&e.to_string())),
     }
-    status
+}
+
+/// A request field over its size limit.
+pub fn too_long(e: &TooLong) -> Status {
+    invalid_field(&e.field, e.to_string())
 }
 
 /// A database failure: logged here, reported without internals.
 pub fn internal(e: StoreError) -> Status {
     tracing::error!("{e}");
-    Status::internal(format!("the job database failed: {e}"))
+    Status::internal(cap_message(&format!("the job database failed: {e}")))
 }
 
 /// An unknown job.
 pub fn not_found(id: &str) -> Status {
-    Status::not_found(format!("no job with id {id:?} (ListJobs shows the known ones)"))
+    Status::not_found(format!("no job with id {:?} (ListJobs shows the known ones)", truncate(id, MAX_ECHO)))
 }
 
 /// The server is stopping.
@@ -46,9 +146,47 @@ pub fn shutting_down() -> Status {
 
 /// Parses a job id from a request.
 pub fn job_id(id: &str) -> Result<i64, Status> {
+    super::limits::id("id", id).map_err(|e| too_long(&e))?;
     let id = id.trim();
     if id.is_empty() {
-        return Err(Status::invalid_argument("id: required (the id returned by SubmitCase)"));
+        return Err(invalid_field("id", "id: required (the id returned by SubmitCase)".into()));
     }
     id.parse::<i64>().map_err(|_| not_found(id))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn echoes_are_capped_and_short_messages_kept() {
+        let short = "mesh.cell = 0 is not allowed: expected 1e-5 <= cell <= 100";
+        assert_eq!(cap_message(short), short);
+        let key = "k".repeat(20_000);
+        let msg = format!("override \"{key}=1\": unknown key {key:?}; known keys: a, b, c");
+        let capped = cap_message(&msg);
+        assert!(capped.len() <= MAX_MESSAGE + 40, "{}", capped.len());
+        assert!(capped.starts_with("override \"kkk"));
+        assert!(capped.contains("(20003 bytes)"), "{capped}");
+        // Many short words are cut as a whole.
+        let words = "word ".repeat(5000);
+        let capped = cap_message(&words);
+        assert!(capped.len() <= MAX_MESSAGE && capped.ends_with("(message of 25000 bytes cut)"), "{capped}");
+        // Multi-byte text is cut on a character boundary.
+        let e = "é".repeat(300);
+        assert!(cap_message(&e).starts_with(&"é".repeat(100)));
+    }
+
+    #[test]
+    fn statuses_and_their_field_are_bounded() {
+        let long_field = "x".repeat(5000);
+        let s = bounded(invalid_field(&long_field, format!("{long_field}: unknown key")));
+        assert_eq!(s.code(), tonic::Code::InvalidArgument);
+        assert!(s.message().len() < 1024);
+        let field = s.metadata().get(FIELD_KEY).unwrap().to_str().unwrap();
+        assert!(field.len() < 256 && field.starts_with("xxx"), "{field}");
+        let whole = bounded(invalid_field("mesh.cell", "mesh.cell: too small".into()));
+        assert_eq!(whole.metadata().get(FIELD_KEY).unwrap(), "mesh.cell");
+        assert!(not_found(&"9".repeat(10_000)).message().len() < 400);
+    }
 }

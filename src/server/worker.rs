@@ -18,13 +18,17 @@
 //!   interval) and section samples, and publishes them on the job's watch
 //!   channel (see [`super::live`]) for WatchJob.
 //!
-//! Outcomes: a report is written to `DATA_DIR/results/ID.json` (to a temporary
-//! file, synced, then renamed, so a crash never leaves half a result) and the
-//! job becomes SUCCEEDED with the path; a solver error makes it FAILED with
-//! the solver's message; a cancel makes it CANCELLED, unless the cancel came
-//! from a shutdown, in which case the job goes back to the queue.
+//! Outcomes: the report JSON is stored in the job's row together with the
+//! state SUCCEEDED (one statement, so there is never a half result, and every
+//! server sharing the database can serve it); a solver error makes the job
+//! FAILED with the solver's message; a cancel makes it CANCELLED, unless the
+//! cancel came from a shutdown (the job goes back to the queue) or from a
+//! lost lease (another server runs the job now: nothing is stored).
+//!
+//! While a job runs, [`super::relay::publish`] copies its progress and
+//! profiles to the store for watchers on other servers, and the heartbeat
+//! ([`super::lease`]) keeps its lease.
 
-use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -34,16 +38,16 @@ use tracing::{error, info, warn, Instrument};
 
 use super::live::LiveJob;
 use super::store::{JobRecord, State};
-use super::Shared;
+use super::{convert, relay, Shared};
 
 /// Runs jobs until shutdown. `n` numbers the worker in logs.
 pub async fn worker(ctx: Arc<Shared>, n: usize) {
-    let mut shutdown = ctx.shutdown.subscribe();
+    let mut shutdown = ctx.shutdown();
     loop {
-        if *shutdown.borrow() {
+        if shutdown.is_shutdown() {
             break;
         }
-        match ctx.store.claim().await {
+        match ctx.store.claim(&ctx.server_id, ctx.config.lease).await {
             Ok(Some(job)) => {
                 let span = tracing::info_span!("job", id = job.id, case = %job.case_name, worker = n);
                 run_job(&ctx, job).instrument(span).await;
@@ -52,7 +56,7 @@ pub async fn worker(ctx: Arc<Shared>, n: usize) {
                 tokio::select! {
                     _ = ctx.wake.notified() => {}
                     _ = tokio::time::sleep(ctx.config.poll_interval) => {}
-                    _ = shutdown.changed() => {}
+                    _ = shutdown.recv() => {}
                 }
             }
             Err(e) => {
@@ -65,8 +69,8 @@ pub async fn worker(ctx: Arc<Shared>, n: usize) {
 
 /// What the blocking part of a job came back with.
 enum Outcome {
-    /// The run finished and its report is stored at this path (relative to the data dir).
-    Done { report: Box<Report>, path: String },
+    /// The run finished with this report (and its JSON).
+    Done { report: Box<Report>, json: String },
     /// The solver stopped with an error.
     Solver(SolverError),
     /// The run finished but its report could not be stored.
@@ -76,7 +80,12 @@ enum Outcome {
 async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
     info!(attempt = job.attempts, "claimed");
     let live = ctx.hub.get_or_create(job.id);
+    for flag in [&*live.cancel, &live.user_cancel, &live.lost] {
+        flag.store(false, Ordering::SeqCst);
+    }
+    live.local.store(true, Ordering::SeqCst);
     live.state.send_modify(|s| {
+        s.generation += 1;
         s.running = true;
         s.ended = false;
         s.progress = None;
@@ -85,29 +94,28 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
     // A cancel may have arrived between the claim and the registration above.
     if let Ok(Some(now)) = ctx.store.get(job.id).await {
         if now.cancel_requested {
-            live.user_cancel.store(true, Ordering::SeqCst);
-            live.cancel.store(true, Ordering::SeqCst);
+            live.cancel_by_client();
         }
     }
     // Shutdown raises the flags of registered jobs; this one may have been too late for that.
-    if *ctx.shutdown.borrow() {
+    if ctx.shutdown().is_shutdown() {
         live.cancel.store(true, Ordering::SeqCst);
     }
+    let (stop_publisher, stopped) = tokio::sync::oneshot::channel();
+    let publisher = tokio::spawn(relay::publish(ctx.clone(), live.clone(), stopped));
     let outcome = match Scene::from_toml_str(&job.scene_toml) {
         Err(e) => Outcome::Solver(e.into()),
         Ok(scene) => {
             let pool = ctx.pool.clone();
             let observer_live = live.clone();
             let interval = ctx.config.progress_interval;
-            let results = ctx.config.data_dir.join("results");
-            let id = job.id;
             let task = tokio::task::spawn_blocking(move || {
                 let mut observer = JobObserver { live: observer_live, interval, last: None };
                 let cancel = observer.live.cancel.clone();
                 match pool.install(|| mpflow_solver::run(&scene, &mut observer, &cancel)) {
-                    Ok(report) => match store_report(&results, id, &report) {
-                        Ok(path) => Outcome::Done { report: Box::new(report), path },
-                        Err(e) => Outcome::Storage(format!("storing the result: {e}")),
+                    Ok(report) => match serde_json::to_string(&report) {
+                        Ok(json) => Outcome::Done { report: Box::new(report), json },
+                        Err(e) => Outcome::Storage(format!("writing the report: {e}")),
                     },
                     Err(e) => Outcome::Solver(e),
                 }
@@ -118,16 +126,29 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
             }
         }
     };
+    // Profiles reach the store before the final state, so a watcher elsewhere gets them all.
+    let _ = stop_publisher.send(());
+    let _ = publisher.await;
     finish(ctx, &job, &live, outcome).await;
+    live.local.store(false, Ordering::SeqCst);
     live.state.send_modify(|s| {
         s.running = false;
         s.ended = true;
     });
 }
 
+/// The longest error text stored with a job (solver messages are far shorter).
+const MAX_ERROR: usize = 2000;
+
 async fn finish(ctx: &Shared, job: &JobRecord, live: &LiveJob, outcome: Outcome) {
+    let me = ctx.server_id.as_str();
+    let error = |e: &str| super::status::truncate(e, MAX_ERROR);
     let stored = match outcome {
-        Outcome::Done { report, path } => {
+        _ if live.lost.load(Ordering::SeqCst) => {
+            warn!("the lease was lost; this run's outcome is not stored (another server runs the job)");
+            return;
+        }
+        Outcome::Done { report, json } => {
             info!(
                 steps = report.steps,
                 wall_seconds = report.wall_seconds,
@@ -135,43 +156,30 @@ async fn finish(ctx: &Shared, job: &JobRecord, live: &LiveJob, outcome: Outcome)
                 "succeeded"
             );
             ctx.record_throughput(report.particle_steps_per_second);
-            ctx.store.finish(job.id, State::Succeeded, None, Some(&path)).await
+            ctx.store.finish(job.id, me, State::Succeeded, None, Some(&json)).await
         }
         Outcome::Solver(SolverError::Cancelled { step, time }) if !live.user_cancel.load(Ordering::SeqCst) => {
             info!(step, time, "stopped by shutdown; back in the queue");
-            ctx.store.requeue(job.id).await
+            ctx.store.requeue(job.id, me).await
         }
         Outcome::Solver(e @ SolverError::Cancelled { .. }) => {
             info!("cancelled: {e}");
-            ctx.store.finish(job.id, State::Cancelled, Some(&e.to_string()), None).await
+            ctx.store.finish(job.id, me, State::Cancelled, Some(&error(&e.to_string())), None).await
         }
         Outcome::Solver(e) => {
             warn!("failed: {e}");
-            ctx.store.finish(job.id, State::Failed, Some(&e.to_string()), None).await
+            ctx.store.finish(job.id, me, State::Failed, Some(&error(&e.to_string())), None).await
         }
         Outcome::Storage(msg) => {
             error!("failed: {msg}");
-            ctx.store.finish(job.id, State::Failed, Some(&msg), None).await
+            ctx.store.finish(job.id, me, State::Failed, Some(&error(&msg)), None).await
         }
     };
     match stored {
         Ok(Some(_)) => {}
-        Ok(None) => warn!("job was no longer RUNNING when its outcome was stored"),
+        Ok(None) => warn!("job was no longer RUNNING under this server when its outcome was stored"),
         Err(e) => error!("storing the outcome: {e}"),
     }
-}
-
-/// Writes the report atomically; returns its path relative to the data directory.
-fn store_report(results: &Path, id: i64, report: &Report) -> std::io::Result<String> {
-    use std::io::Write;
-    std::fs::create_dir_all(results)?;
-    let json = serde_json::to_vec(report).map_err(std::io::Error::other)?;
-    let tmp: PathBuf = results.join(format!("{id}.json.tmp"));
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(&json)?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, results.join(format!("{id}.json")))?;
-    Ok(format!("results/{id}.json"))
 }
 
 /// Publishes a run's progress and profiles on its watch channel.
@@ -189,12 +197,12 @@ impl Observer for JobObserver {
         };
         if due {
             self.last = Some(Instant::now());
-            let p = *p;
+            let p = convert::progress(p);
             self.live.state.send_modify(|s| s.progress = Some(p));
         }
     }
     fn section(&mut self, s: &SectionSample) {
-        let s = Arc::new(s.clone());
+        let s = Arc::new(convert::profile(s));
         self.live.state.send_modify(|st| st.sections.push(s));
     }
 }
