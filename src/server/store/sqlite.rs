@@ -22,6 +22,7 @@
 use std::path::Path;
 use std::time::Duration;
 
+use sqlx::migrate::MigrateError;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous};
 
 use super::{
@@ -44,7 +45,22 @@ impl Sqlite {
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10));
         let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
-        sqlx::migrate!("./migrations/sqlite").run(&pool).await?;
+        // sqlx takes no lock around SQLite migrations: two servers starting
+        // at once on a new file both try to apply them, and the later one's
+        // fails ("table jobs already exists") and rolls back. Its retry then
+        // finds them applied (and checks their checksums).
+        let mut tries = 0;
+        loop {
+            match sqlx::migrate!("./migrations/sqlite").run(&pool).await {
+                Ok(()) => break,
+                Err(e @ (MigrateError::Execute(_) | MigrateError::ExecuteMigration(..))) if tries < 5 => {
+                    tries += 1;
+                    tracing::debug!("migrating {} (another server may be at it): {e}; retrying", path.display());
+                    tokio::time::sleep(Duration::from_millis(100 * tries)).await;
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
         Ok(Sqlite { pool })
     }
 
