@@ -342,6 +342,9 @@ async fn watch(
     }
     let mut shutdown = ctx.shutdown();
     let mut state = first.state;
+    // The run the last Job event described (so a follower's first update of it sends no second one).
+    let run_of = |r: &super::store::JobRecord| (r.attempts, r.started_ms);
+    let mut told = (first.state == State::Running).then(|| run_of(&first));
     let mut generation = live.state.borrow().generation;
     let mut sent_sections = 0;
     let mut last_step = None;
@@ -360,8 +363,11 @@ async fn watch(
         if running && (state == State::Queued || new_run) {
             state = State::Running;
             if let Ok(Some(r)) = ctx.store.get(first.id).await {
-                if r.state == State::Running && tx.send(event(Event::Job(convert::job(&r, None)))).await.is_err() {
-                    return;
+                if r.state == State::Running && told != Some(run_of(&r)) {
+                    told = Some(run_of(&r));
+                    if tx.send(event(Event::Job(convert::job(&r, None)))).await.is_err() {
+                        return;
+                    }
                 }
             }
         }
@@ -386,6 +392,7 @@ async fn watch(
                 Ok(Some(r)) => {
                     // Back in the queue (a shutdown stopped it): follow it when it starts again.
                     state = r.state;
+                    told = None;
                     sent_sections = 0;
                     let _ = tx.send(event(Event::Job(convert::job(&r, None)))).await;
                 }
