@@ -462,6 +462,10 @@ async fn token_is_required_when_configured() {
     let mut req = tonic::Request::new(pb::ListJobsRequest::default());
     req.metadata_mut().insert("authorization", "Bearer s3cret".parse().unwrap());
     c.list_jobs(req).await.unwrap();
+    // The scheme is case-insensitive (RFC 7235).
+    let mut req = tonic::Request::new(pb::ListJobsRequest::default());
+    req.metadata_mut().insert("authorization", "bearer s3cret".parse().unwrap());
+    c.list_jobs(req).await.unwrap();
     server.stop().await;
 }
 
@@ -539,4 +543,201 @@ async fn a_job_survives_sigkill_and_sigterm_of_the_server() {
     third.child.kill().unwrap();
     third.child.wait().unwrap();
     eprintln!("SIGTERM to exit: {:.2} s", took.as_secs_f64());
+}
+
+/// Bytes of a status as a client receives it: the message and every metadata entry.
+fn status_bytes(e: &tonic::Status) -> (usize, usize) {
+    let meta: usize = e
+        .metadata()
+        .iter()
+        .map(|kv| match kv {
+            tonic::metadata::KeyAndValueRef::Ascii(k, v) => k.as_str().len() + v.as_bytes().len(),
+            tonic::metadata::KeyAndValueRef::Binary(k, v) => k.as_str().len() + v.as_encoded_bytes().len(),
+        })
+        .sum();
+    (e.message().len(), meta)
+}
+
+fn field(e: &tonic::Status) -> String {
+    e.metadata().get("mpflow-field").map(|v| v.to_str().unwrap().to_string()).unwrap_or_default()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oversize_and_echoing_requests_get_short_invalid_arguments() {
+    let server = TestServer::start(|_| {}).await;
+    let mut c = server.client().await;
+    let column = |o: Vec<String>| pb::CaseSpec {
+        source: Some(pb::case_spec::Source::Preset("hydrostatic-column".into())),
+        overrides: o,
+    };
+    let deep = format!("name = \"deep\"\nx = {}{}\n", "[".repeat(20_000), "]".repeat(20_000));
+    let column_toml = include_str!("../cases/hydrostatic-column.toml");
+    let long_name =
+        column_toml.replacen("name = \"hydrostatic-column\"", &format!("name = \"{}\"", "n".repeat(200)), 1);
+    assert_ne!(long_name, column_toml);
+    // (case, the field the error must name)
+    let cases: Vec<(pb::CaseSpec, &str)> = vec![
+        // A 20 kB override key: over the per-override limit.
+        (column(vec![format!("{}=1", "k".repeat(20_000))]), "case.overrides[0]"),
+        // An unknown key just under that limit: the solver's message echoes it, capped.
+        (column(vec![format!("{}=1", "k".repeat(250))]), "kkkk"),
+        // A value 20 000 arrays deep: the TOML parser's message quotes the line, capped.
+        (toml_case(&deep), "scene"),
+        (toml_case(&long_name), "name"),
+        (column(vec![format!("name={}", "n".repeat(200))]), "name"),
+        (column(vec!["a=1".to_string(); 65]), "case.overrides"),
+        (toml_case(&"#".repeat(300_000)), "case.scene_toml"),
+        (preset(&"p".repeat(5000), &[]), "case.preset"),
+    ];
+    for (i, (case, needle)) in cases.into_iter().enumerate() {
+        for e in [
+            c.submit_case(submit(case.clone())).await.unwrap_err(),
+            c.validate_case(pb::ValidateCaseRequest { case: Some(case) }).await.unwrap_err(),
+        ] {
+            assert_eq!(e.code(), Code::InvalidArgument, "case {i}: {e:?}");
+            let (message, metadata) = status_bytes(&e);
+            assert!(message < 1024 && metadata < 1024, "case {i}: message {message} B, metadata {metadata} B");
+            assert!(e.message().contains(needle) || field(&e).contains(needle), "case {i}: {e:?}");
+        }
+    }
+    // Keys: a 3 MB one (the issue's), one just over the limit, and one at it.
+    for key in ["k".repeat(3 << 20), "k".repeat(129)] {
+        let req = pb::SubmitCaseRequest { case: Some(quick()), idempotency_key: key, ..Default::default() };
+        let e = c.submit_case(req).await.unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument);
+        assert_eq!(field(&e), "idempotency_key");
+        assert!(e.message().contains("128 bytes") && e.message().len() < 200, "{}", e.message());
+    }
+    let req = pb::SubmitCaseRequest { case: Some(quick()), idempotency_key: "k".repeat(128), ..Default::default() };
+    c.submit_case(req).await.unwrap();
+    // Page tokens: only a job id from next_page_token.
+    for token in ["garbage", "-1", "0", "+5", " 5", "1e3", &"9".repeat(5000)] {
+        let e =
+            c.list_jobs(pb::ListJobsRequest { page_token: token.to_string(), ..Default::default() }).await.unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument, "{token:?}");
+        assert_eq!(field(&e), "page_token", "{token:?}");
+        assert!(e.message().len() < 300, "{token:?}");
+    }
+    // Job ids past any i64 are refused by size, without echoing them.
+    let e = c.get_job(pb::GetJobRequest { id: "9".repeat(100_000) }).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().len() < 200 && field(&e) == "id", "{}", e.message());
+    // Still serving, and only the one good job exists.
+    let all = c.list_jobs(pb::ListJobsRequest::default()).await.unwrap().into_inner();
+    assert_eq!(all.jobs.len(), 1);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_idempotency_key_reused_for_another_case_is_already_exists() {
+    let server = TestServer::start(|_| {}).await;
+    let mut c = server.client().await;
+    let keyed = |case: pb::CaseSpec, priority: i32| pb::SubmitCaseRequest {
+        case: Some(case),
+        idempotency_key: "run-7".into(),
+        priority,
+    };
+    let a = c.submit_case(keyed(quick(), 0)).await.unwrap().into_inner();
+    // The same case, however it is written, is the same job.
+    let same = c.submit_case(keyed(quick(), 0)).await.unwrap().into_inner();
+    assert_eq!(same.id, a.id);
+    let other = preset("hydrostatic-column", &["mesh.cell=0.02", "time.end=0.03"]);
+    for req in [keyed(other, 0), keyed(quick(), 5)] {
+        let e = c.submit_case(req).await.unwrap_err();
+        assert_eq!(e.code(), Code::AlreadyExists, "{e:?}");
+        assert_eq!(field(&e), "idempotency_key");
+        assert!(e.message().contains("idempotency_key") && e.message().contains(&format!("job {}", a.id)));
+    }
+    let jobs = c.list_jobs(pb::ListJobsRequest::default()).await.unwrap().into_inner().jobs;
+    assert_eq!(jobs.len(), 1);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dry_runs_wait_for_a_planning_slot_or_are_refused() {
+    let server = TestServer::start(|c| {
+        c.planners = 1;
+        c.planning_wait = Duration::from_millis(1);
+    })
+    .await;
+    let c = server.client().await;
+    // A case whose plan takes a while (a fine 3D mesh), sent eight times at once.
+    let heavy = preset("dam-break", &["dimension=3", "mesh.cell=0.006"]);
+    let mut calls = Vec::new();
+    for _ in 0..8 {
+        let mut c = c.clone();
+        let case = heavy.clone();
+        calls.push(tokio::spawn(async move {
+            let t = Instant::now();
+            (c.validate_case(pb::ValidateCaseRequest { case: Some(case) }).await, t.elapsed())
+        }));
+    }
+    let (mut ok, mut refused) = (0, 0);
+    for call in calls {
+        match call.await.unwrap() {
+            (Ok(_), t) => {
+                ok += 1;
+                eprintln!("planned in {:.0} ms", t.as_secs_f64() * 1e3);
+            }
+            (Err(e), _) => {
+                assert_eq!(e.code(), Code::ResourceExhausted, "{e:?}");
+                assert!(e.message().contains("planning"), "{}", e.message());
+                refused += 1;
+            }
+        }
+    }
+    assert!(ok >= 1 && refused >= 1, "{ok} planned, {refused} refused");
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_with_a_self_signed_certificate_and_a_lowercase_bearer() {
+    use tonic::transport::{Certificate, ClientTlsConfig, Endpoint};
+    let dir = tempfile::tempdir().unwrap();
+    let made = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let cert_pem = made.cert.pem();
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert, &cert_pem).unwrap();
+    std::fs::write(&key, made.signing_key.serialize_pem()).unwrap();
+    let server = TestServer::start(|c| {
+        c.tls = Some(mpflow::server::config::TlsFiles { cert: cert.clone(), key: key.clone() });
+        c.token = Some("s3cret".into());
+    })
+    .await;
+    let tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(&cert_pem)).domain_name("localhost");
+    let channel = Endpoint::from_shared(format!("https://{}", server.addr))
+        .unwrap()
+        .tls_config(tls)
+        .unwrap()
+        .connect()
+        .await
+        .expect("a TLS connection that trusts the certificate");
+    let mut c = SimulationsClient::new(channel);
+    for scheme in ["Bearer", "bearer", "BEARER"] {
+        let mut req = tonic::Request::new(pb::ListJobsRequest::default());
+        req.metadata_mut().insert("authorization", format!("{scheme} s3cret").parse().unwrap());
+        c.list_jobs(req).await.unwrap_or_else(|e| panic!("{scheme}: {e}"));
+    }
+    let e = c.list_jobs(pb::ListJobsRequest::default()).await.unwrap_err();
+    assert_eq!(e.code(), Code::Unauthenticated);
+    // A plaintext client gets no answer from a TLS listener.
+    let plain = tokio::time::timeout(Duration::from_secs(5), async {
+        let mut p = SimulationsClient::connect(format!("http://{}", server.addr))
+            .await
+            .map_err(Box::<dyn std::error::Error>::from)?;
+        p.list_jobs(pb::ListJobsRequest::default()).await.map(|_| ()).map_err(Box::<dyn std::error::Error>::from)
+    })
+    .await;
+    assert!(!matches!(plain, Ok(Ok(()))), "plaintext must not be served");
+    // A client that does not trust the certificate is refused.
+    let untrusted = Endpoint::from_shared(format!("https://{}", server.addr))
+        .unwrap()
+        .tls_config(ClientTlsConfig::new().domain_name("localhost"))
+        .unwrap()
+        .connect()
+        .await;
+    if let Ok(ch) = untrusted {
+        assert!(SimulationsClient::new(ch).list_jobs(pb::ListJobsRequest::default()).await.is_err());
+    }
+    server.stop().await;
 }
