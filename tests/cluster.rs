@@ -92,6 +92,11 @@ fn medium() -> pb::CaseSpec {
     preset("free-overfall", &["mesh.cell=0.03", "time.end=5"])
 }
 
+/// Two seconds or so: long enough to be caught running.
+fn long_enough_to_kill() -> pb::CaseSpec {
+    preset("free-overfall", &["mesh.cell=0.03", "time.end=12"])
+}
+
 /// Runs for a minute or more unless stopped.
 fn long() -> pb::CaseSpec {
     preset("free-overfall", &[])
@@ -191,7 +196,7 @@ async fn three_servers_share_one_postgres_queue() {
     let dir = tempfile::tempdir().unwrap();
     let mut nodes: Vec<Node> = ["A", "B", "C"].iter().map(|id| Node::spawn(id, &url, dir.path())).collect();
     let mut clients = Vec::new();
-    for n in &nodes {
+    for n in nodes.iter_mut() {
         clients.push(n.client().await);
     }
     let index = |nodes: &[Node], id: &str| nodes.iter().position(|n| n.id == id).unwrap();
@@ -264,7 +269,7 @@ async fn three_servers_share_one_postgres_queue() {
     let mut ids = Vec::new();
     let mut victim = None;
     for i in 0..100 {
-        let case = if i == 30 { medium() } else { quick() };
+        let case = if i == 30 { long_enough_to_kill() } else { quick() };
         let id = clients[i % 3].submit_case(submit(case)).await.unwrap().into_inner().id;
         if i == 30 {
             victim = Some(id.clone());
@@ -327,8 +332,11 @@ async fn two_servers_share_one_sqlite_file() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("shared.db");
     let db_arg = db.to_str().unwrap().to_string();
-    let nodes = [Node::spawn("one", &db_arg, dir.path()), Node::spawn("two", &db_arg, dir.path())];
-    let mut clients = [nodes[0].client().await, nodes[1].client().await];
+    let mut nodes = [Node::spawn("one", &db_arg, dir.path()), Node::spawn("two", &db_arg, dir.path())];
+    let mut clients = Vec::new();
+    for n in nodes.iter_mut() {
+        clients.push(n.client().await);
+    }
     let mut ids = Vec::new();
     for i in 0..40 {
         let case = if i % 10 == 0 { preset("hydrostatic-column", &["mesh.cell=0.02", "time.end=1"]) } else { quick() };
