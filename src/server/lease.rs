@@ -73,3 +73,59 @@ pub async fn beat(ctx: &Shared) {
         Err(e) => error!("re-queueing jobs with expired leases: {e}"),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use super::*;
+    use crate::server::store::{Database, Inserted, NewJob, Store};
+    use crate::server::Config;
+
+    fn job(name: &str) -> NewJob {
+        NewJob {
+            case_name: name.into(),
+            source: "scene_toml".into(),
+            overrides: vec![],
+            scene_toml: format!("name = \"{name}\""),
+            priority: 0,
+            idempotency_key: None,
+            planned_steps: 1,
+            planned_peak: 1,
+        }
+    }
+
+    #[tokio::test]
+    async fn the_heartbeat_hands_on_cancels_and_stops_runs_whose_lease_was_lost() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(&Database::Sqlite(dir.path().join("jobs.db"))).await.unwrap();
+        let pool = Arc::new(rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap());
+        let ctx = Shared::new(Config::new(dir.path()), store.clone(), "A".into(), pool);
+        let long = Duration::from_secs(30);
+        let mut ids = Vec::new();
+        for (name, lease) in [("kept", long), ("cancelled", long), ("lost", Duration::from_millis(1))] {
+            assert!(matches!(store.insert(&job(name), 10).await.unwrap(), Inserted::Created(_)));
+            ids.push(store.claim("A", lease).await.unwrap().unwrap().id);
+        }
+        let live: Vec<_> = ids.iter().map(|&id| ctx.hub.get_or_create(id)).collect();
+        for l in &live {
+            l.local.store(true, Ordering::SeqCst);
+        }
+        // A client cancels one job on another server; another server takes
+        // over the job whose lease ran out while this one stalled.
+        store.request_cancel(ids[1]).await.unwrap().unwrap();
+        tokio::time::sleep(Duration::from_millis(10)).await;
+        assert_eq!(store.reap(3).await.unwrap().requeued, 1);
+        assert_eq!(store.claim("B", long).await.unwrap().unwrap().id, ids[2]);
+
+        beat(&ctx).await;
+        let flags = |l: &crate::server::live::LiveJob| {
+            (l.cancel.load(Ordering::SeqCst), l.user_cancel.load(Ordering::SeqCst), l.lost.load(Ordering::SeqCst))
+        };
+        assert_eq!(flags(&live[0]), (false, false, false), "a held lease is only renewed");
+        assert_eq!(flags(&live[1]), (true, true, false), "a cancel from the store stops the run as a client's");
+        assert_eq!(flags(&live[2]), (true, false, true), "a lost lease stops the run, storing nothing");
+        assert_eq!(store.get(ids[2]).await.unwrap().unwrap().owner.as_deref(), Some("B"));
+        store.close().await;
+    }
+}

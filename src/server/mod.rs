@@ -120,6 +120,21 @@ pub struct Shared {
 }
 
 impl Shared {
+    /// The state of a server `server_id` on `store`, with no job live yet.
+    pub fn new(config: Config, store: store::Store, server_id: String, pool: Arc<rayon::ThreadPool>) -> Shared {
+        Shared {
+            store,
+            hub: live::Hub::default(),
+            wake: Notify::new(),
+            server_id,
+            planning: Arc::new(Semaphore::new(config.planners.max(1))),
+            shutdown: shutdown::Trigger::default(),
+            pool,
+            throughput: Mutex::new(2.0e6),
+            config,
+        }
+    }
+
     /// A listener for shutdown.
     pub fn shutdown(&self) -> shutdown::Shutdown {
         self.shutdown.subscribe()
@@ -195,17 +210,7 @@ pub async fn serve(
         );
     }
     let pool = Arc::new(solver_pool(config.threads, config.workers)?);
-    let ctx = Arc::new(Shared {
-        store: store.clone(),
-        hub: live::Hub::default(),
-        wake: Notify::new(),
-        server_id,
-        planning: Arc::new(Semaphore::new(config.planners.max(1))),
-        shutdown: shutdown::Trigger::default(),
-        pool: pool.clone(),
-        throughput: Mutex::new(2.0e6),
-        config,
-    });
+    let ctx = Arc::new(Shared::new(config, store.clone(), server_id, pool.clone()));
     let addr = listener.local_addr().ok();
     info!(
         ?addr,

@@ -39,11 +39,6 @@ impl Trigger {
         let is_shutdown = *rx.borrow();
         Shutdown { is_shutdown, rx }
     }
-
-    /// Whether shutdown has begun.
-    pub fn is_fired(&self) -> bool {
-        *self.tx.borrow()
-    }
 }
 
 /// Listens for shutdown: ask with [`is_shutdown`](Self::is_shutdown), wait with [`recv`](Self::recv).
