@@ -37,9 +37,12 @@ services:
       MPFLOW_QUEUE_LIMIT: "1000"
       # Set a token to require `authorization: Bearer TOKEN` on the API:
       # MPFLOW_TOKEN: change-me
-      # And serve TLS (mount the files, e.g. from a secret):
+      # And serve TLS (mount the files, e.g. from a secret); the health check
+      # then trusts the certificate (issued for "localhost" or the name given):
       # MPFLOW_TLS_CERT: /run/secrets/mpflow-cert.pem
       # MPFLOW_TLS_KEY: /run/secrets/mpflow-key.pem
+      # MPFLOW_HEALTH_TLS_CA: /run/secrets/mpflow-cert.pem
+      # MPFLOW_HEALTH_TLS_DOMAIN: localhost
     ports:
       - "127.0.0.1:50051:50051"
     volumes:

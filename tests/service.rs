@@ -720,6 +720,16 @@ async fn tls_with_a_self_signed_certificate_and_a_lowercase_bearer() {
     }
     let e = c.list_jobs(pb::ListJobsRequest::default()).await.unwrap_err();
     assert_eq!(e.code(), Code::Unauthenticated);
+    // `mpflow health --tls-ca` (the container's health check) over TLS.
+    let probe = |tls_ca| mpflow::server::health_probe::HealthArgs {
+        addr: server.addr.to_string(),
+        service: "mpflow.v1.Simulations".into(),
+        timeout: 5.0,
+        tls_ca,
+        tls_domain: "localhost".into(),
+    };
+    mpflow::server::health_probe::probe(&probe(Some(cert.clone()))).await.expect("SERVING over TLS");
+    assert!(mpflow::server::health_probe::probe(&probe(None)).await.is_err());
     // A plaintext client gets no answer from a TLS listener.
     let plain = tokio::time::timeout(Duration::from_secs(5), async {
         let mut p = SimulationsClient::connect(format!("http://{}", server.addr))
