@@ -7,7 +7,7 @@
 
 use crate::core::boundary::Boundaries;
 use crate::core::fields::{Accum, Elements, Grid};
-use crate::core::force::{classify, classify_cut, cut_element_correction, internal_force, IntegrationRule};
+use crate::core::force::{classify, classify_cut, cut_element_correction, internal_force, Fills, IntegrationRule};
 use crate::core::geometry::Geometry;
 use crate::core::locations::Locations;
 use crate::core::mapping::{map_new_points, map_to_grid, reduce_mapping};
@@ -36,6 +36,9 @@ pub struct Options {
     pub pressure_smoothing: bool,
     /// Nodal fill ratio below which a point of a partly filled element is on the free surface.
     pub free_surface_fill: f64,
+    /// Nodal fill ratio below which every node of an element is nearly empty
+    /// and its points are detached (spray); 0 switches detachment off.
+    pub detached_fill: f64,
     /// Reorder the points by cell every this many steps (0: never).
     pub sort_interval: usize,
 }
@@ -99,6 +102,11 @@ pub struct Simulation<const D: usize> {
     pub(crate) grid: Grid<D>,
     pub(crate) elems: Elements,
     pub(crate) acc: Vec<Accum<D>>,
+    /// Per node, the axes the walls held this step (decided with the
+    /// accelerations, kept by the remapped velocity).
+    held: Vec<u8>,
+    /// Per solid node, whether its solid held it this step.
+    solid_touching: Vec<bool>,
     smoothing: SmoothingScratch,
     sort: SortScratch<D>,
     flags: Vec<u8>,
@@ -130,6 +138,7 @@ impl<const D: usize> Simulation<D> {
             IntegrationRule { mixed: options.mixed, filled_volume: options.fill_threshold * ve, element_volume: ve };
         let threads = rayon::current_num_threads().max(1);
         let (nodes, slots, ns) = (mesh.node_count(), mesh.element_slots(), simplices_per_cell(D));
+        let solid_nodes = bounds.solids.nodes.len();
         let mut outlet = vec![false; slots];
         for layer in &geo.outflows {
             for &c in &layer.inner {
@@ -154,6 +163,8 @@ impl<const D: usize> Simulation<D> {
             grid: Grid::new(nodes),
             elems: Elements::new(slots),
             acc: (0..threads).map(|_| Accum::new(nodes, slots)).collect(),
+            held: vec![0; nodes],
+            solid_touching: vec![false; solid_nodes],
             smoothing: SmoothingScratch::new(nodes),
             sort: SortScratch::default(),
             flags: Vec::new(),
@@ -301,13 +312,13 @@ impl<const D: usize> Simulation<D> {
             map_to_grid(mesh, particles, locs, acc);
         }
         let (nodes, inflows) = (&bounds.nodes, &bounds.inflows);
-        let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t0));
+        let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, None, n, m, p, |i| inflows[i].velocity(t0));
         reduce_mapping(acc, grid, elems, velocity);
         if !bounds.solids.is_empty() {
             bounds.solids.apply_to_velocities(nodes, &grid.mass, &mut grid.velocity);
         }
-        let fill = self.options.free_surface_fill;
-        classify(mesh, &self.rule, &self.outlet, &grid.volume, &nodes.full_volume, fill, elems);
+        let fills = Fills { surface: self.options.free_surface_fill, detached: self.options.detached_fill };
+        classify(mesh, &self.rule, &self.outlet, &grid.volume, &nodes.full_volume, fills, elems);
         if !bounds.solids.cut_elements.is_empty() {
             classify_cut(&self.rule, &bounds.solids.cut_elements, elems);
         }
@@ -339,13 +350,23 @@ impl<const D: usize> Simulation<D> {
         }
         let inflows = &bounds.inflows;
         let inflow_a = |i: usize| (inflows[i].velocity(t1) - inflows[i].velocity(t0)) / dt;
-        nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, dt, inflow_a);
+        nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, dt, &mut self.held, inflow_a);
+        let (nodes, held) = (&bounds.nodes, &self.held);
         if !bounds.solids.is_empty() {
-            bounds.solids.apply_to_accelerations(&bounds.nodes, &grid.mass, &grid.velocity, &mut grid.accel, dt);
+            let touching = &mut self.solid_touching;
+            bounds.solids.apply_to_accelerations(
+                nodes,
+                &grid.mass,
+                &grid.momentum,
+                held,
+                &mut grid.accel,
+                dt,
+                touching,
+            );
         }
         if !bounds.friction.is_empty() {
-            let (mass, volume) = (&grid.mass, &grid.volume);
-            bounds.friction.apply(&bounds.nodes, mass, volume, &grid.velocity, &mut grid.accel, dt);
+            let (mass, momentum, volume) = (&grid.mass, &grid.momentum, &grid.volume);
+            bounds.friction.apply(nodes, mass, momentum, volume, &grid.velocity, &mut grid.accel, dt);
         }
     }
 
@@ -353,12 +374,14 @@ impl<const D: usize> Simulation<D> {
     /// from their consistent mass matrix, and the nodal velocities from it.
     #[inline(never)]
     fn momentum_remap(&mut self, t1: f64, dt: f64) {
-        let (nodes, inflows) = (&self.bounds.nodes, &self.bounds.inflows);
-        let velocity = |n, m, p: &Vector<D>| node_velocity(nodes, n, m, p, |i| inflows[i].velocity(t1));
+        let (nodes, inflows, held) = (&self.bounds.nodes, &self.bounds.inflows, &self.held);
+        let velocity =
+            |n: usize, m, p: &Vector<D>| node_velocity(nodes, Some(held[n]), n, m, p, |i| inflows[i].velocity(t1));
         remap_momentum(&self.geo.mesh, &self.elems, dt, &mut self.acc, &mut self.grid, velocity);
         let solids = &self.bounds.solids;
         if !solids.is_empty() {
-            solids.apply_to_velocities(nodes, &self.grid.mass, &mut self.grid.velocity);
+            let grid = &mut self.grid;
+            solids.hold_velocities(nodes, &grid.mass, held, &self.solid_touching, &mut grid.velocity);
         }
     }
 

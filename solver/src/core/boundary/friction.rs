@@ -250,12 +250,15 @@ impl<const D: usize> WallFriction<D> {
 
     /// Friction on the nodal accelerations (walls already applied): each
     /// friction node with mass, touching its wall, loses the tangential
-    /// velocity [`friction_step`] takes in the step.
+    /// velocity [`friction_step`] takes in the step from the velocity it
+    /// reaches, `p/m + a Δt` with `p` its mapped momentum; the stress is that
+    /// of its velocity `velocity` (walls applied).
     #[allow(clippy::too_many_arguments)]
     pub fn apply(
         &self,
         nc: &NodeConditions,
         mass: &[f64],
+        momentum: &[Vector<D>],
         volume: &[f64],
         velocity: &[Vector<D>],
         accel: &mut [Vector<D>],
@@ -268,7 +271,7 @@ impl<const D: usize> WallFriction<D> {
                 continue;
             }
             let u = velocity[n];
-            let trial = u + accel[n] * dt;
+            let trial = momentum[n] / m + accel[n] * dt;
             // Leaving the wall: no friction.
             if trial.dot(&f.normal) < -1e-9 * trial.norm() {
                 continue;

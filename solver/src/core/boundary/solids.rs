@@ -174,9 +174,10 @@ impl<const D: usize> SolidWalls<D> {
         self.walls[i]
     }
 
-    /// The solid wall condition on a velocity `v` of solid node `s`, then the
-    /// axis walls again where the node is also on a box wall (a corner of
-    /// two walls); returns whether the node touches the solid.
+    /// The solid wall condition on a velocity `v` of solid node `s`,
+    /// deciding contact from `v` itself, then the axis walls again where
+    /// the node is also on a box wall (a corner of two walls); returns
+    /// whether the node touches the solid.
     #[inline]
     pub fn apply(&self, nc: &NodeConditions, s: &SolidNode<D>, v: &mut Vector<D>) -> bool {
         let touching = apply_wall_normal(v, &s.normal, self.walls[s.solid as usize], self.contact);
@@ -184,8 +185,9 @@ impl<const D: usize> SolidWalls<D> {
         touching
     }
 
-    /// The solid walls on the nodal velocities the regular pass computed
-    /// (walls and inflows applied): nodes with mass, not on an inflow.
+    /// The solid walls on the nodal velocities of the mapping (contact
+    /// decided from the velocity, as the axis walls there): nodes with
+    /// mass, not on an inflow.
     pub fn apply_to_velocities(&self, nc: &NodeConditions, mass: &[f64], velocity: &mut [Vector<D>]) {
         for s in &self.nodes {
             let n = s.node as usize;
@@ -195,26 +197,70 @@ impl<const D: usize> SolidWalls<D> {
         }
     }
 
-    /// The solid walls on the nodal accelerations, through the velocity
-    /// `v + a Δt` they lead to (as
-    /// [`NodeConditions::apply_walls_to_acceleration`] does for the axis walls).
+    /// The solid walls on the nodal accelerations, as
+    /// [`NodeConditions::apply_walls_to_acceleration`] does for the axis
+    /// walls (which have been applied, holding the axes `held`): contact is
+    /// decided once per step, on the velocity `p/m + a Δt` the node would
+    /// reach from its mapped momentum `p`, and written to `touching` (one
+    /// flag per solid node); in contact, `a` takes off what the wall takes
+    /// off that velocity (its normal part on a slip wall, all of it on a
+    /// no-slip wall), and the axes the box walls hold stay held. A
+    /// bilateral wall takes the normal part off `a`.
+    #[allow(clippy::too_many_arguments)]
     pub fn apply_to_accelerations(
         &self,
         nc: &NodeConditions,
         mass: &[f64],
-        velocity: &[Vector<D>],
+        momentum: &[Vector<D>],
+        held: &[u8],
         accel: &mut [Vector<D>],
         dt: f64,
+        touching: &mut [bool],
     ) {
-        for s in &self.nodes {
+        for (s, t) in self.nodes.iter().zip(touching.iter_mut()) {
             let n = s.node as usize;
-            if mass[n] > 0.0 && nc.inflow[n] == crate::core::boundary::NO_INFLOW {
-                let trial = velocity[n] + accel[n] * dt;
-                let mut held = trial;
-                self.apply(nc, s, &mut held);
-                // What the wall took off (components it left are kept exactly).
-                accel[n] += (held - trial) / dt;
+            *t = false;
+            if mass[n] <= 0.0 || nc.inflow[n] != crate::core::boundary::NO_INFLOW {
+                continue;
             }
+            let walls = self.walls[s.solid as usize];
+            if self.contact == Contact::Bilateral {
+                *t = apply_wall_normal(&mut accel[n], &s.normal, walls, self.contact);
+                NodeConditions::hold(held[n], &mut accel[n]);
+                continue;
+            }
+            let trial = momentum[n] / mass[n] + accel[n] * dt;
+            let mut reached = trial;
+            *t = apply_wall_normal(&mut reached, &s.normal, walls, self.contact);
+            NodeConditions::hold(held[n], &mut reached);
+            // What the walls take off (components they leave are kept exactly).
+            accel[n] += (reached - trial) / dt;
+        }
+    }
+
+    /// The solid walls on the remapped nodal velocities: the nodes the
+    /// step's accelerations found touching (`touching`) stay held, whatever
+    /// the sign of what is left of their normal velocity, and the axes the
+    /// box walls held (`held`) too.
+    pub fn hold_velocities(
+        &self,
+        nc: &NodeConditions,
+        mass: &[f64],
+        held: &[u8],
+        touching: &[bool],
+        velocity: &mut [Vector<D>],
+    ) {
+        for (s, &t) in self.nodes.iter().zip(touching) {
+            let n = s.node as usize;
+            if !t || mass[n] <= 0.0 || nc.inflow[n] != crate::core::boundary::NO_INFLOW {
+                continue;
+            }
+            let v = &mut velocity[n];
+            match self.walls[s.solid as usize] {
+                WallKind::Slip => *v -= s.normal * v.dot(&s.normal),
+                WallKind::NoSlip => *v = Vector::<D>::zeros(),
+            }
+            NodeConditions::hold(held[n], v);
         }
     }
 
