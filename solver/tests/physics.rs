@@ -307,3 +307,88 @@ fn dam_break_sloshes_to_two_seconds() {
     assert!(peak_after_impact < e0, "energy grew: {peak_after_impact} J against {e0} J at the start");
     assert!(e_end < 0.8 * e0, "the sloshing should have lost energy: {e_end} of {e0} J");
 }
+
+/// A column whose edge falls a hair past a grid line (cell 0.0024333 m, edge
+/// at 0.146 m: 0.0008 cells past the 60th line) is snapped onto the line,
+/// not seeded with a sliver of near-zero-volume points, says so, and runs.
+#[test]
+fn water_bodies_are_snapped_so_that_no_sliver_is_seeded() {
+    let scene = Scene::from_toml_str(
+        r#"
+        name = "sliver"
+        [mesh]
+        cell = 0.0024333
+        boxes = [{ min = [0.0, 0.0], max = [0.584, 0.35] }]
+        [particles]
+        per_element = 4
+        [time]
+        end = 0.01
+        [[water]]
+        min = [0.0, 0.0]
+        max = [0.146, 0.292]
+        [output]
+        series = ["front_x"]
+        "#,
+    )
+    .unwrap();
+    let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
+    let p = sim.particles();
+    let full = 0.0024333f64.powi(2) / 2.0 / 4.0;
+    let smallest = (0..p.len()).map(|i| p.volume(i)).fold(f64::INFINITY, f64::min);
+    assert!(smallest > 0.5 * full, "a point of {:.2e} of a full point's volume was seeded", smallest / full);
+    let report = mpflow_solver::run_simulation(&scene, &mut sim, &mut Silent, &AtomicBool::new(false)).unwrap();
+    let moved: Vec<_> = report.snapped.iter().map(|s| s.0.as_str()).filter(|f| f.starts_with("water")).collect();
+    assert_eq!(moved, ["water[0].max[0]", "water[0].max[1]"], "{:?}", report.snapped);
+    let front = report.series["front_x"].last().unwrap()[1];
+    assert!(front < 0.146 * 1.1, "the front jumped to {front} m in 0.01 s");
+}
+
+/// One stray droplet on the floor far ahead of a column: the front, the
+/// section depth and the surface profile are those of the column.
+#[test]
+fn a_stray_droplet_moves_no_metric() {
+    let text = |droplet: bool| {
+        format!(
+            r#"
+            name = "stray"
+            [mesh]
+            cell = 0.005
+            boxes = [{{ min = [0.0, 0.0], max = [0.4, 0.15] }}]
+            [time]
+            end = 0.002
+            [[water]]
+            min = [0.0, 0.0]
+            max = [0.05, 0.1]
+            {}
+            [[sections]]
+            name = "S"
+            x = 0.3
+            [output]
+            series = ["front_x"]
+            surface_profile = true
+            [[metrics]]
+            name = "front_x"
+            [[metrics]]
+            name = "brink_depth"
+            section = "S"
+            "#,
+            if droplet { "[[water]]\nmin = [0.3, 0.0005]\nmax = [0.301, 0.0015]" } else { "" }
+        )
+    };
+    let run = |droplet| {
+        let scene = Scene::from_toml_str(&text(droplet)).unwrap();
+        mpflow_solver::run(&scene, &mut Silent, &AtomicBool::new(false)).unwrap()
+    };
+    let (clean, stray) = (run(false), run(true));
+    assert_eq!(stray.particles.initial, clean.particles.initial + 8, "the droplet is there");
+    let front = |r: &mpflow_solver::Report| r.metrics[0].value;
+    assert!(
+        (front(&stray) - front(&clean)).abs() < 1e-9,
+        "front {} with the droplet, {} without",
+        front(&stray),
+        front(&clean)
+    );
+    assert!(front(&stray) < 0.06);
+    assert_eq!(stray.metrics[1].value, 0.0, "no water body at the section");
+    assert!(stray.surface.iter().all(|s| s[0] < 0.1), "the droplet is not the free surface");
+}

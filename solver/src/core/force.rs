@@ -92,10 +92,16 @@ pub fn classify<const D: usize>(
         let fill_at_least =
             |share: f64| nodes[..=D].iter().all(|&n| full_volume[n] <= 0.0 || node_volume[n] >= share * full_volume[n]);
         *f = v > 0.0 && (v >= rule.filled_volume || outlet[e] || fill_at_least(fills.surface));
-        *det = v > 0.0
-            && !*f
-            && nodes[..=D].iter().all(|&n| full_volume[n] > 0.0 && node_volume[n] < fills.detached * full_volume[n]);
+        *det = v > 0.0 && !*f && nearly_empty(&nodes[..=D], node_volume, full_volume, fills.detached);
     });
+}
+
+/// The detachment rule: true when every one of `nodes` holds less than
+/// `share` of its full volume (mapped point volume over the node's share of
+/// element volume). The points of such an element are spray.
+#[inline]
+pub fn nearly_empty(nodes: &[usize], node_volume: &[f64], full_volume: &[f64], share: f64) -> bool {
+    nodes.iter().all(|&n| full_volume[n] > 0.0 && node_volume[n] < share * full_volume[n])
 }
 
 /// The nodal fill ratios that classify an element: at least `surface` at

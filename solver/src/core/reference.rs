@@ -13,6 +13,7 @@ use nalgebra::SMatrix;
 
 use crate::core::boundary::walls::{destination, Destination};
 use crate::core::boundary::{NodeConditions, NO_INFLOW};
+use crate::core::force::nearly_empty;
 use crate::core::mesh::{simplices_per_cell, CellKind, Location, Vector};
 use crate::core::particles::{Particles, SortScratch};
 use crate::core::water::at_free_surface;
@@ -97,9 +98,7 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         .map(|e| {
             ev_vol[e] > 0.0
                 && !filled[e]
-                && mesh.element_nodes(e)[..=D]
-                    .iter()
-                    .all(|&nd| nc.full_volume[nd] > 0.0 && vol[nd] < opt.detached_fill * nc.full_volume[nd])
+                && nearly_empty(&mesh.element_nodes(e)[..=D], &vol, &nc.full_volume, opt.detached_fill)
         })
         .collect();
 

@@ -7,7 +7,7 @@
 
 use crate::core::boundary::Boundaries;
 use crate::core::fields::{Accum, Elements, Grid};
-use crate::core::force::{classify, internal_force, Fills, IntegrationRule};
+use crate::core::force::{classify, internal_force, nearly_empty, Fills, IntegrationRule};
 use crate::core::geometry::Geometry;
 use crate::core::locations::Locations;
 use crate::core::mapping::{map_new_points, map_to_grid, reduce_mapping};
@@ -255,6 +255,27 @@ impl<const D: usize> Simulation<D> {
         let (m0, m_in) = (self.initial.0, self.bounds.mass_in());
         let scale = m0.max(m_in).max(f64::MIN_POSITIVE);
         (m0 + m_in - self.bounds.mass_out() - now).abs() / scale
+    }
+    /// For every point, whether it is detached (spray) where it is now: every
+    /// node of its element holds less than `options.detached_fill` of its
+    /// full volume share, the rule the step applies ([`nearly_empty`]), with
+    /// the point volumes mapped afresh. A pass over the points: for
+    /// measurements, not for the step.
+    pub fn detached_points(&self) -> Vec<bool> {
+        let mesh = &self.geo.mesh;
+        let share = self.options.detached_fill;
+        let parts = &self.particles;
+        let locs: Vec<_> = parts.x.iter().map(|x| mesh.locate(x)).collect();
+        let mut volume = vec![0.0; mesh.node_count()];
+        for (i, l) in locs.iter().enumerate() {
+            if let Some(l) = l {
+                for j in 0..=D {
+                    volume[l.nodes[j]] += l.weights[j] * parts.volume(i);
+                }
+            }
+        }
+        let full = &self.bounds.nodes.full_volume;
+        locs.iter().map(|l| l.is_some_and(|l| nearly_empty(&l.nodes[..=D], &volume, full, share))).collect()
     }
     /// Pressure of point `i` (Pa).
     pub fn pressure(&self, i: usize) -> f64 {

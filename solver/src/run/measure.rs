@@ -45,6 +45,13 @@ impl Frame {
 }
 
 /// A scene's measurements on a simulation at its current time.
+///
+/// Depths, fronts, section profiles and the surface profile are taken over
+/// the water body only: a point is left out when it is detached (spray:
+/// every node of its element holds less than `material.detached_fill` of
+/// its full share, [`Simulation::detached_points`]), so one stray point
+/// moves none of them. The rule is evaluated once per measurement time,
+/// when the first quantity that needs it is taken.
 pub struct Measure<'a, const D: usize> {
     /// What to measure.
     pub scene: &'a Scene,
@@ -52,12 +59,24 @@ pub struct Measure<'a, const D: usize> {
     pub sim: &'a Simulation<D>,
     /// Where.
     pub frame: &'a Frame,
+    bulk: std::cell::OnceCell<Vec<bool>>,
 }
 
-impl<const D: usize> Measure<'_, D> {
+impl<'a, const D: usize> Measure<'a, D> {
+    /// Measurements of `scene` on `sim` now, in `frame`.
+    pub fn new(scene: &'a Scene, sim: &'a Simulation<D>, frame: &'a Frame) -> Self {
+        Measure { scene, sim, frame, bulk: std::cell::OnceCell::new() }
+    }
+
+    /// Per point, whether it belongs to the water body (is not detached).
+    pub fn bulk(&self) -> &[bool] {
+        self.bulk.get_or_init(|| self.sim.detached_points().iter().map(|d| !d).collect())
+    }
+
     fn probe(&self) -> SectionProbe<'_, D> {
         SectionProbe {
             parts: self.sim.particles(),
+            bulk: self.bulk(),
             water: self.sim.water(),
             cell: self.sim.mesh().h,
             thickness: self.frame.thickness,
@@ -97,8 +116,8 @@ impl<const D: usize> Measure<'_, D> {
         let (sim, h, frame) = (self.sim, self.sim.mesh().h, self.frame);
         let parts = sim.particles();
         match kind {
-            SeriesKind::FrontX => probe::front_x(parts, frame.bed, h),
-            SeriesKind::BackHeight => probe::back_height(parts, frame.left, h),
+            SeriesKind::FrontX => probe::front_x(parts, self.bulk(), frame.bed, h),
+            SeriesKind::BackHeight => probe::back_height(parts, self.bulk(), frame.left, h),
             SeriesKind::BottomPressure => {
                 probe::bed_pressure(parts, sim.water(), sim.g(), frame.bed, h, f64::MIN, f64::MAX)
             }
@@ -146,7 +165,7 @@ impl<const D: usize> Measure<'_, D> {
                 let v = probe::bed_pressure(parts, water, g, bed, h, lo, hi);
                 (v, self.reference_depth().map(|d| rho0 * g * d))
             }
-            MetricKind::FrontX => (probe::front_x(parts, bed, h), None),
+            MetricKind::FrontX => (probe::front_x(parts, self.bulk(), bed, h), None),
             MetricKind::Depth => {
                 let probe = self.probe();
                 let n = ((to - from) / h).round().max(1.0) as usize;

@@ -108,7 +108,7 @@ pub fn run_simulation<const D: usize>(
     let max_steps = scene.time.max_steps.unwrap_or(u64::MAX);
     let mut stopped_early = false;
     loop {
-        let measure = Measure { scene, sim, frame: &frame };
+        let measure = Measure::new(scene, sim, &frame);
         while next_event < events.len() && events[next_event].0 <= sim.time() + eps {
             match events[next_event].1 {
                 Event::Section(k) => {
@@ -140,7 +140,7 @@ pub fn run_simulation<const D: usize>(
         if let Err(error) = stepped {
             let wall = start.elapsed().as_secs_f64();
             observer.progress(&Progress::of(sim, end, wall));
-            let mut report = recorder.report(&Measure { scene, sim, frame: &frame }, wall, false);
+            let mut report = recorder.report(&Measure::new(scene, sim, &frame), wall, false);
             report.failure = Some(FailureReport {
                 kind: match error {
                     SolverError::Cancelled { .. } => "cancelled",
@@ -162,7 +162,7 @@ pub fn run_simulation<const D: usize>(
     }
     let wall = start.elapsed().as_secs_f64();
     observer.progress(&Progress::of(sim, end, wall));
-    Ok(recorder.report(&Measure { scene, sim, frame: &frame }, wall, stopped_early))
+    Ok(recorder.report(&Measure::new(scene, sim, &frame), wall, stopped_early))
 }
 
 /// The step to take when the next sampling time is `remaining` seconds

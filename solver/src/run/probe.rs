@@ -11,6 +11,9 @@ use crate::run::report::{NonDimensional, ProfileBin, SectionIntegrals, SectionSa
 pub struct SectionProbe<'a, const D: usize> {
     /// Points.
     pub parts: &'a Particles<D>,
+    /// Per point, whether it is part of the water body (not spray): only
+    /// those count for depths and section integrals.
+    pub bulk: &'a [bool],
     /// Material (for pressure).
     pub water: &'a Water,
     /// Cell edge (m).
@@ -39,7 +42,7 @@ impl<const D: usize> SectionProbe<'_, D> {
                 weight_area += (1.0 - s.abs() / h) * 2.0 * h / steps as f64;
             }
         }
-        for i in 0..self.parts.len() {
+        for i in (0..self.parts.len()).filter(|&i| self.bulk[i]) {
             let w = 1.0 - (self.parts.x[i][0] - x).abs() / h;
             if w > 0.0 {
                 vol += w * self.parts.volume(i);
@@ -53,7 +56,7 @@ impl<const D: usize> SectionProbe<'_, D> {
     pub fn integrals(&self, x: f64) -> SectionIntegrals {
         let h = self.cell;
         let (mut q, mut fp, mut fm) = (0.0, 0.0, 0.0);
-        for i in 0..self.parts.len() {
+        for i in (0..self.parts.len()).filter(|&i| self.bulk[i]) {
             let w = 1.0 - (self.parts.x[i][0] - x).abs() / h;
             if w > 0.0 {
                 let wv = w * self.parts.volume(i);
@@ -81,7 +84,7 @@ impl<const D: usize> SectionProbe<'_, D> {
         critical_depth: Option<f64>,
     ) -> SectionSample {
         let mut points = Vec::new();
-        for i in 0..self.parts.len() {
+        for i in (0..self.parts.len()).filter(|&i| self.bulk[i]) {
             let p = &self.parts.x[i];
             if (p[0] - x).abs() <= half_width {
                 let v = &self.parts.v[i];
@@ -127,12 +130,18 @@ impl<const D: usize> SectionProbe<'_, D> {
     }
 }
 
-/// Highest point in each x-bin of width `bin` over `[lo, hi]`: the free surface
-/// seen from above, as [bin centre, y].
-pub fn surface_profile<const D: usize>(parts: &Particles<D>, lo: f64, hi: f64, bin: f64) -> Vec<[f64; 2]> {
+/// Highest point of the water body (`bulk`) in each x-bin of width `bin`
+/// over `[lo, hi]`: the free surface seen from above, as [bin centre, y].
+pub fn surface_profile<const D: usize>(
+    parts: &Particles<D>,
+    bulk: &[bool],
+    lo: f64,
+    hi: f64,
+    bin: f64,
+) -> Vec<[f64; 2]> {
     let n = ((hi - lo) / bin).ceil().max(1.0) as usize;
     let mut top = vec![f64::NEG_INFINITY; n];
-    for x in &parts.x {
+    for x in parts.x.iter().zip(bulk).filter(|(_, &b)| b).map(|(x, _)| x) {
         let k = ((x[0] - lo) / bin).floor();
         if k >= 0.0 && (k as usize) < n {
             top[k as usize] = top[k as usize].max(x[1]);
@@ -141,14 +150,20 @@ pub fn surface_profile<const D: usize>(parts: &Particles<D>, lo: f64, hi: f64, b
     top.iter().enumerate().filter(|(_, y)| y.is_finite()).map(|(k, &y)| [lo + (k as f64 + 0.5) * bin, y]).collect()
 }
 
-/// Largest x of points within one cell of `bed`.
-pub fn front_x<const D: usize>(parts: &Particles<D>, bed: f64, cell: f64) -> f64 {
-    (0..parts.len()).filter(|&i| parts.x[i][1] < bed + cell).map(|i| parts.x[i][0]).fold(f64::NEG_INFINITY, f64::max)
+/// Largest x of the water body's points (`bulk`) within one cell of `bed`.
+pub fn front_x<const D: usize>(parts: &Particles<D>, bulk: &[bool], bed: f64, cell: f64) -> f64 {
+    (0..parts.len())
+        .filter(|&i| bulk[i] && parts.x[i][1] < bed + cell)
+        .map(|i| parts.x[i][0])
+        .fold(f64::NEG_INFINITY, f64::max)
 }
 
-/// Highest y of points within one cell of `wall` (an x position).
-pub fn back_height<const D: usize>(parts: &Particles<D>, wall: f64, cell: f64) -> f64 {
-    (0..parts.len()).filter(|&i| parts.x[i][0] < wall + cell).map(|i| parts.x[i][1]).fold(f64::NEG_INFINITY, f64::max)
+/// Highest y of the water body's points (`bulk`) within one cell of `wall` (an x position).
+pub fn back_height<const D: usize>(parts: &Particles<D>, bulk: &[bool], wall: f64, cell: f64) -> f64 {
+    (0..parts.len())
+        .filter(|&i| bulk[i] && parts.x[i][0] < wall + cell)
+        .map(|i| parts.x[i][1])
+        .fold(f64::NEG_INFINITY, f64::max)
 }
 
 /// Mean pressure at the bed under `[from, to]`, from the points of the lowest

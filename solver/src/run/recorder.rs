@@ -230,11 +230,15 @@ impl Recorder {
             sections: self.sections.clone(),
             surface: if scene.output.surface_profile {
                 let (lo, hi) = m.frame.x_range;
-                probe::surface_profile(parts, lo, hi, 0.5 * mesh.h)
+                probe::surface_profile(parts, m.bulk(), lo, hi, 0.5 * mesh.h)
             } else {
                 Vec::new()
             },
-            snapped: crate::spec::build::snapped_fields(&sim.geometry().snapped),
+            snapped: {
+                let mut snapped = crate::spec::build::snapped_fields(&sim.geometry().snapped);
+                snapped.extend(crate::spec::build::water_boxes::<D>(scene).1);
+                snapped
+            },
             stopped_early,
             failure: None,
         }

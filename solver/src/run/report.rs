@@ -173,7 +173,8 @@ pub struct Report {
     /// Free-surface profile at the end, when asked: [x, highest water y] per half cell.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub surface: Vec<[f64; 2]>,
-    /// Box bounds moved onto the grid: field, given, used.
+    /// Domain box bounds moved onto the grid, and water body bounds that fell
+    /// within 5 % of a cell of a grid line: field, given, used.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub snapped: Vec<(String, f64, f64)>,
     /// True when `time.max_steps` ended the run before `time.end`.

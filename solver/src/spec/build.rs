@@ -99,6 +99,40 @@ pub fn snapped_fields(snaps: &[Snap]) -> Vec<(String, f64, f64)> {
         .collect()
 }
 
+/// How close to a grid line, in cells, a bound of a water body is moved onto
+/// it. A body whose edge falls just past a grid line (1e-9 m off, from a
+/// cell computed as L/60) would otherwise seed a sliver of points holding a
+/// vanishing share of an element's volume; farther from a line the partly
+/// covered cells are seeded over the covered part, so the volume is exact.
+pub const WATER_SNAP: f64 = 0.05;
+
+/// The scene's water bodies in run coordinates, with every bound within
+/// [`WATER_SNAP`] cells of a grid line moved onto it, and the bounds moved
+/// as the report lists them: field, given, used.
+pub fn water_boxes<const D: usize>(scene: &Scene) -> (Vec<(Vector<D>, Vector<D>)>, Vec<(String, f64, f64)>) {
+    let h = scene.mesh.cell;
+    let mut moved = Vec::new();
+    let boxes = scene
+        .water
+        .iter()
+        .enumerate()
+        .map(|(i, w)| {
+            let (mut lo, mut hi) = to_box::<D>(&w.min, &w.max, scene.thickness());
+            for d in 0..w.min.len().min(D) {
+                for (name, x) in [("min", &mut lo[d]), ("max", &mut hi[d])] {
+                    let line = (*x / h).round() * h;
+                    if *x != line && (*x - line).abs() <= WATER_SNAP * h {
+                        moved.push((format!("water[{i}].{name}[{d}]"), *x, line));
+                        *x = line;
+                    }
+                }
+            }
+            (lo, hi)
+        })
+        .collect();
+    (boxes, moved)
+}
+
 /// The velocity history of an inflow: its table if given, else its velocity.
 fn hydrograph(spec: &InflowSpec) -> Hydrograph {
     if spec.hydrograph.is_empty() {
@@ -147,11 +181,11 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
     // Capacity: a full domain plus the layers, so inflow never reallocates.
     let present = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).count();
     let mut particles = Particles::with_capacity(present * simplices_per_cell(D) * ppe + 16);
-    for (i, w) in scene.water.iter().enumerate() {
-        let (lo, hi) = to_box::<D>(&w.min, &w.max, scene.thickness());
+    let (water_boxes, _) = water_boxes::<D>(scene);
+    for (i, (w, (lo, hi))) in scene.water.iter().zip(&water_boxes).enumerate() {
         let surface = w.surface.unwrap_or(hi[1]);
         let v = w.velocity.as_ref().map_or(Vector::<D>::zeros(), |v| to_vector::<D>(v, 0.0));
-        let seeded = seed_box(mesh, &lo, &hi, ppe, |x, vol| {
+        let seeded = seed_box(mesh, lo, hi, ppe, |x, vol| {
             let rho = w.stress.density(&water, g, surface, x[1]);
             particles.push(x, v, rho * vol, rho);
         });

@@ -16,7 +16,7 @@ use crate::core::mesh::{simplices_per_cell, CellKind, GridMesh, Vector, MAX_NODE
 use crate::core::seeding::covered_cells;
 use crate::core::timestep::TimeStepper;
 use crate::error::{SceneError, SolverError};
-use crate::spec::build::{geometry, to_box, to_vector, water};
+use crate::spec::build::{geometry, to_vector, water, water_boxes};
 use crate::spec::Scene;
 
 /// What a run would cost, without running it.
@@ -66,9 +66,9 @@ fn of<const D: usize>(scene: &Scene) -> Result<Plan, SolverError> {
     // Points at t = 0: every domain cell a water box covers, and the inflow layers.
     let mut n0 = 0;
     let mut max_speed = 0.0f64;
-    for (i, w) in scene.water.iter().enumerate() {
-        let (lo, hi) = to_box::<D>(&w.min, &w.max, scene.thickness());
-        let cells = covered_cells(mesh, &lo, &hi).count();
+    let (water_boxes, _) = water_boxes::<D>(scene);
+    for (i, (w, (lo, hi))) in scene.water.iter().zip(&water_boxes).enumerate() {
+        let cells = covered_cells(mesh, lo, hi).count();
         if cells == 0 {
             return Err(SceneError::Invalid {
                 field: format!("water[{i}].min"),
