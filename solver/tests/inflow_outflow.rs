@@ -140,3 +140,33 @@ fn section_profiles_are_sampled_when_asked() {
     assert!((nd.depth - a.depth / 0.15).abs() < 1e-12);
     assert_eq!(a.bins.iter().map(|b| b.count).sum::<usize>(), a.points.len());
 }
+
+/// `time.steady` ends a run once the outflow matches the inflow and the
+/// windowed metrics stop drifting, and says when; a run that cannot get
+/// there in time ends at `time.end` and says it was not steady.
+#[test]
+fn a_run_can_end_at_steady_state() {
+    let scene = case(
+        "free-overfall",
+        // The channel surges with a period of about 1.5 s: the window spans one.
+        &[
+            "mesh.cell=0.03",
+            "particles.per_element=4",
+            "time.end=10.0",
+            "time.steady={ window = 1.5, tolerance = 0.01 }",
+        ],
+    );
+    let r = run(&scene);
+    let st = r.steady.as_ref().expect("judged");
+    let at = r.steady_at.expect("the coarse overfall gets steady well before 10 s");
+    assert_eq!((at, r.end_time), (at, at), "the run ends when steady");
+    let ratio = st.outflow_ratio.unwrap();
+    assert!((ratio - 1.0).abs() <= 0.01, "outflow / inflow {ratio}");
+    assert!(!st.drifts.is_empty() && st.drifts.iter().all(|d| d.1 <= 0.01), "{:?}", st.drifts);
+    let brink = r.metrics.iter().find(|m| m.name == "brink_depth").unwrap();
+    assert!(brink.samples.unwrap() >= 20 && brink.slope.is_some(), "{brink:?}");
+    // Not enough time to get there: the report says so.
+    let short = run(&case("free-overfall", &["mesh.cell=0.03", "time.end=0.8", "time.steady={ window = 0.5 }"]));
+    assert_eq!(short.steady_at, None);
+    assert!((short.end_time - 0.8).abs() < 1e-9);
+}

@@ -111,8 +111,9 @@ impl<'a, const D: usize> Measure<'a, D> {
         self.probe().sample(&s.name, s.x, bed, hw, s.bins, t, g, yc)
     }
 
-    /// The value of a time series.
-    pub fn series(&self, kind: SeriesKind) -> f64 {
+    /// The value of a time series; `section` is the scene section a
+    /// per-section series reads.
+    pub fn series(&self, kind: SeriesKind, section: Option<usize>) -> f64 {
         let (sim, h, frame) = (self.sim, self.sim.mesh().h, self.frame);
         let parts = sim.particles();
         match kind {
@@ -128,6 +129,27 @@ impl<'a, const D: usize> Measure<'a, D> {
             SeriesKind::InflowMass => sim.boundaries().mass_in(),
             SeriesKind::OutflowMass => sim.boundaries().mass_out(),
             SeriesKind::Dt => sim.last_dt().0,
+            SeriesKind::SectionDepth => section.map_or(f64::NAN, |k| self.probe().depth(self.scene.sections[k].x)),
+        }
+    }
+
+    /// The depth threshold of `jump_toe`: the metric's `level`, or halfway
+    /// between the first side inflow's depth and the first hydrostatic
+    /// outflow's level above its bed (validation makes sure one exists).
+    fn toe_level(&self, k: usize) -> f64 {
+        let scene = self.scene;
+        if let Some(l) = scene.metrics[k].level {
+            return l;
+        }
+        let inflow = scene.inflow.iter().find(|i| i.face.axis() == 0).map(|i| i.max[1] - i.min[1]);
+        let outflow = scene
+            .outflow
+            .iter()
+            .find(|o| o.pressure != crate::spec::OutflowPressure::Zero)
+            .and_then(|o| o.level.map(|l| l - o.min[1].max(self.frame.bed)));
+        match (inflow, outflow) {
+            (Some(y1), Some(y2)) => 0.5 * (y1 + y2),
+            _ => f64::NAN,
         }
     }
 
@@ -193,6 +215,13 @@ impl<'a, const D: usize> Measure<'a, D> {
             MetricKind::BrinkDepth => (section_depth(), yc.map(|y| 0.715 * y)),
             MetricKind::EndDepthRatio => (yc.map_or(f64::NAN, |y| section_depth() / y), Some(0.715)),
             MetricKind::MassBalance => (sim.mass_balance_error(), Some(0.0)),
+            MetricKind::JumpToe => {
+                let (lo, hi) = (spec.from.unwrap_or(xlo), spec.to.unwrap_or(xhi));
+                let (level, probe) = (self.toe_level(k), self.probe());
+                let n = ((hi - lo) / (0.25 * h)).ceil().max(1.0) as usize;
+                let toe = (0..=n).map(|i| lo + (hi - lo) * i as f64 / n as f64).find(|&x| probe.depth(x) > level);
+                (toe.unwrap_or(f64::NAN), None)
+            }
             MetricKind::MomentumResidual => {
                 let name = spec.section.as_deref().unwrap_or_default();
                 let Some(sec) = self.scene.sections.iter().find(|s| s.name == name) else { return (f64::NAN, None) };

@@ -26,7 +26,7 @@ use crate::spec::Scene;
 use measure::{Frame, Measure};
 pub use observer::{Observer, Progress, Silent, Snapshot};
 use recorder::Recorder;
-pub use report::{FailureReport, Metric, Report, SectionSample};
+pub use report::{FailureReport, Metric, Report, SectionSample, SteadyReport};
 
 /// A run that did not produce a full report: the solver's error, and the
 /// report of what was measured up to the failure when the run had started
@@ -124,7 +124,7 @@ pub fn run_simulation<const D: usize>(
             next_event += 1;
         }
         recorder.sample(&measure);
-        if sim.time() >= end - eps {
+        if sim.time() >= end - eps || recorder.steady_at().is_some() {
             break;
         }
         if sim.steps() >= max_steps {

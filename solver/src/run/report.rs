@@ -29,6 +29,10 @@ pub struct Metric {
     /// Value at the end of the run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last: Option<f64>,
+    /// Least-squares slope of the samples over the window (per second): how
+    /// fast the quantity still drifts (for `jump_toe`, the toe's speed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slope: Option<f64>,
 }
 
 /// Reads a number that JSON stores as null when it was NaN.
@@ -49,6 +53,7 @@ impl Metric {
             samples: None,
             spread: None,
             last: None,
+            slope: None,
         }
     }
 }
@@ -180,10 +185,33 @@ pub struct Report {
     /// True when `time.max_steps` ended the run before `time.end`.
     #[serde(default)]
     pub stopped_early: bool,
+    /// Simulated time at which the flow was found steady and the run ended,
+    /// when the scene asks for `time.steady` and the flow got there.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steady_at: Option<f64>,
+    /// The last steadiness judgement, when the scene asks for `time.steady`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steady: Option<SteadyReport>,
     /// Why the run stopped before its end, when it failed or was cancelled:
     /// the report then holds what was measured up to that step.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<FailureReport>,
+}
+
+/// A steadiness judgement over the last window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SteadyReport {
+    /// The window compared (s).
+    pub window: f64,
+    /// The relative tolerance.
+    pub tolerance: f64,
+    /// When the flow was found steady; none if it was not.
+    pub at: Option<f64>,
+    /// Outflow mass over inflow mass in the last window, for a scene with both.
+    pub outflow_ratio: Option<f64>,
+    /// For each windowed metric judged: the change of its mean from the
+    /// window before, over its scale.
+    pub drifts: Vec<(String, f64)>,
 }
 
 /// How a run that did not reach its end stopped.

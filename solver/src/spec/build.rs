@@ -89,7 +89,7 @@ fn geometry_error(e: GeometryError) -> SceneError {
 }
 
 /// The snapped box bounds as the report lists them: field, given, used.
-pub fn snapped_fields(snaps: &[Snap]) -> Vec<(String, f64, f64)> {
+pub fn snapped_fields(snaps: &[Snap]) -> Vec<Moved> {
     snaps
         .iter()
         .map(|s| {
@@ -98,6 +98,12 @@ pub fn snapped_fields(snaps: &[Snap]) -> Vec<(String, f64, f64)> {
         })
         .collect()
 }
+
+/// A water body in run coordinates: its lower and upper corners.
+pub type WaterBox<const D: usize> = (Vector<D>, Vector<D>);
+
+/// A bound the set-up moved: the field, the value given, the value used.
+pub type Moved = (String, f64, f64);
 
 /// How close to a grid line, in cells, a bound of a water body is moved onto
 /// it. A body whose edge falls just past a grid line (1e-9 m off, from a
@@ -109,7 +115,7 @@ pub const WATER_SNAP: f64 = 0.05;
 /// The scene's water bodies in run coordinates, with every bound within
 /// [`WATER_SNAP`] cells of a grid line moved onto it, and the bounds moved
 /// as the report lists them: field, given, used.
-pub fn water_boxes<const D: usize>(scene: &Scene) -> (Vec<(Vector<D>, Vector<D>)>, Vec<(String, f64, f64)>) {
+pub fn water_boxes<const D: usize>(scene: &Scene) -> (Vec<WaterBox<D>>, Vec<Moved>) {
     let h = scene.mesh.cell;
     let mut moved = Vec::new();
     let boxes = scene

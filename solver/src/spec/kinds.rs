@@ -28,6 +28,9 @@ pub enum SeriesKind {
     OutflowMass,
     /// Time step.
     Dt,
+    /// Water depth at every section of the scene (one series per section,
+    /// named `section_depth.NAME`), measured like a section's depth.
+    SectionDepth,
 }
 
 /// End-of-run scalar results a scene can ask for.
@@ -56,6 +59,10 @@ pub enum MetricKind {
     /// the brink section: (M_up − M_brink) / M_up with M = ∫ (p + ρ u²) dy;
     /// reference 0 (a frictionless horizontal bed conserves it).
     MomentumResidual,
+    /// Toe of a hydraulic jump: the first x in `[from, to]` where the depth
+    /// rises above `level` (by default halfway between the inflow depth and
+    /// the downstream level). Windowed, its slope is the toe's drift speed.
+    JumpToe,
 }
 
 impl MetricKind {

@@ -194,6 +194,27 @@ pub struct TimeSpec {
     /// Optional cap on the number of steps (a run that hits it ends early).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_steps: Option<u64>,
+    /// End the run once the flow is steady (`end` stays the upper bound).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steady: Option<SteadySpec>,
+}
+
+/// When a flow counts as steady: over the last `window` seconds the outflow
+/// mass rate matches the inflow's (for a scene with both) and no windowed
+/// metric has drifted, both within `tolerance`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SteadySpec {
+    /// The window the rates and the metric means are compared over (s).
+    pub window: f64,
+    /// Relative tolerance: |Q_out / Q_in − 1|, and the change of a windowed
+    /// metric's mean from the window before, over its scale (its reference
+    /// when non-zero, else its mean).
+    #[serde(default = "default_steady_tolerance")]
+    pub tolerance: f64,
+    /// Do not call the flow steady before this time (s).
+    #[serde(default)]
+    pub after: f64,
 }
 
 /// Limits of a physically sane state; leaving them stops the run with an error.
@@ -332,9 +353,13 @@ pub struct MetricSpec {
     /// Section name the metric reads, where it reads one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub section: Option<String>,
-    /// Averaging window at the end of the run for rate metrics (s).
+    /// Averaging window at the end of the run (s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub window: Option<f64>,
+    /// Depth threshold of `jump_toe` (m above the bed); by default halfway
+    /// between the first inflow's depth and the first hydrostatic outflow's level.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<f64>,
 }
 
 fn default_name() -> String {
@@ -381,6 +406,9 @@ fn default_walls() -> WallKind {
 }
 fn default_contact() -> Contact {
     Contact::Separable
+}
+fn default_steady_tolerance() -> f64 {
+    0.01
 }
 fn default_courant() -> f64 {
     0.98

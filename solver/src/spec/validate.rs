@@ -103,6 +103,11 @@ impl Scene {
         finite("integration.smoothing_weight", self.integration.smoothing_weight, 0.0, 1.0, "0 to 1")?;
         let t = &self.time;
         positive("time.end", t.end, 0.0, 1e6, "0 < end ≤ 1e6 (s)")?;
+        if let Some(st) = &t.steady {
+            positive("time.steady.window", st.window, 0.0, t.end, "0 < window ≤ time.end (s)")?;
+            positive("time.steady.tolerance", st.tolerance, 0.0, 1.0, "0 < tolerance ≤ 1")?;
+            finite("time.steady.after", st.after, 0.0, t.end, "0 ≤ after ≤ time.end (s)")?;
+        }
         positive("time.courant", t.courant, 0.0, 10.0, "0 < courant ≤ 10 (values above ~1 are unstable)")?;
         if let Some(dt) = t.max_dt {
             positive("time.max_dt", dt, 0.0, 1e3, "0 < max_dt (s)")?;
@@ -214,6 +219,23 @@ impl Scene {
             }
             if let Some(r) = m.reference {
                 finite(&format!("metrics[{k}].reference"), r, f64::MIN, f64::MAX, "a finite number")?;
+            }
+            if let Some(w) = m.window {
+                finite(&format!("metrics[{k}].window"), w, 0.0, t.end, "0 ≤ window ≤ time.end (s)")?;
+            }
+            if let Some(l) = m.level {
+                positive(&format!("metrics[{k}].level"), l, 0.0, 1e6, "> 0 (m)")?;
+            }
+            if kind == crate::spec::MetricKind::JumpToe && m.level.is_none() {
+                let inflow = self.inflow.first().filter(|i| i.face.axis() == 0);
+                let outflow = self.outflow.iter().find(|o| o.pressure != OutflowPressure::Zero && o.level.is_some());
+                if inflow.is_none() || outflow.is_none() {
+                    return Err(invalid(
+                        &format!("metrics[{k}].level"),
+                        "missing",
+                        "a depth (m): the default needs a side inflow and a hydrostatic outflow with a level",
+                    ));
+                }
             }
         }
         Ok(())
