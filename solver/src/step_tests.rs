@@ -186,11 +186,28 @@ fn fast_step_matches_the_reference_step_at_a_re_entrant_corner() {
     assert!(seen.projected > 0, "no point cut the corner in 3D: {seen:?}");
 }
 
+/// A dyke with 1:2 faces fed by a discharge, its outflow at the landward toe.
+const DYKE_TO_TOE: &str = r#"
+name = "dyke-to-toe"
+dimension = 2
+gravity = [0.0, -9.81]
+mesh = { cell = 0.01, boxes = [{ min = [0.0, 0.0], max = [1.8, 0.6] }] }
+particles = { per_element = 4 }
+time = { end = 5.0 }
+solids = [{ polygon = [[0.4, -0.1], [1.0, 0.2], [1.3, 0.2], [1.9, -0.1]] }]
+water = [{ min = [0.0, 0.0], max = [0.7, 0.22] }]
+inflow = [{ face = "left", min = [0.0, 0.0], max = [0.0, 0.35], discharge = 0.03 }]
+outflow = [{ face = "right", min = [1.8, 0.0], max = [1.8, 0.6], pressure = "zero" }]
+"#;
+
 /// The dyke at a coarse cell, with Manning friction on its faces and the
 /// channel bed: sloped solid walls through cut cells, points put back on
 /// the surface, friction, a discharge inflow.
 fn coarse_dyke() -> Scene {
-    let mut scene = Scene::from_toml_str(include_str!("../../cases/dyke-overtopping.toml")).unwrap();
+    // The shipped dyke's outlet (a drop past the toe) is far from the face;
+    // here the water leaves at the toe, so that it runs down the slope and
+    // into it within the steps compared.
+    let mut scene = Scene::from_toml_str(DYKE_TO_TOE).unwrap();
     scene.mesh.cell = 0.03;
     scene.boundary.friction = Some(crate::spec::FrictionSpec { manning: Some(0.02), roughness: None });
     scene

@@ -70,6 +70,13 @@ fn centroid<const D: usize>(parts: &crate::core::particles::Particles<D>) -> Vec
 }
 
 /// A scene's measurements on a simulation at its current time.
+///
+/// Depths, fronts, section profiles and the surface profile are taken over
+/// the water body only: a point is left out when it is detached (spray:
+/// every node of its element holds less than `material.detached_fill` of
+/// its full share, [`Simulation::detached_points`]), so one stray point
+/// moves none of them. The rule is evaluated once per measurement time,
+/// when the first quantity that needs it is taken.
 pub struct Measure<'a, const D: usize> {
     /// What to measure.
     pub scene: &'a Scene,
@@ -77,12 +84,24 @@ pub struct Measure<'a, const D: usize> {
     pub sim: &'a Simulation<D>,
     /// Where.
     pub frame: &'a Frame,
+    bulk: std::cell::OnceCell<Vec<bool>>,
 }
 
-impl<const D: usize> Measure<'_, D> {
+impl<'a, const D: usize> Measure<'a, D> {
+    /// Measurements of `scene` on `sim` now, in `frame`.
+    pub fn new(scene: &'a Scene, sim: &'a Simulation<D>, frame: &'a Frame) -> Self {
+        Measure { scene, sim, frame, bulk: std::cell::OnceCell::new() }
+    }
+
+    /// Per point, whether it belongs to the water body (is not detached).
+    pub fn bulk(&self) -> &[bool] {
+        self.bulk.get_or_init(|| self.sim.detached_points().iter().map(|d| !d).collect())
+    }
+
     fn probe(&self) -> SectionProbe<'_, D> {
         SectionProbe {
             parts: self.sim.particles(),
+            bulk: self.bulk(),
             water: self.sim.water(),
             cell: self.sim.mesh().h,
             thickness: self.frame.thickness,
@@ -117,13 +136,14 @@ impl<const D: usize> Measure<'_, D> {
         self.probe().sample(&s.name, s.x, bed, hw, s.bins, t, g, yc)
     }
 
-    /// The value of a time series.
-    pub fn series(&self, kind: SeriesKind) -> f64 {
+    /// The value of a time series; `section` is the scene section a
+    /// per-section series reads.
+    pub fn series(&self, kind: SeriesKind, section: Option<usize>) -> f64 {
         let (sim, h, frame) = (self.sim, self.sim.mesh().h, self.frame);
         let parts = sim.particles();
         match kind {
-            SeriesKind::FrontX => probe::front_x(parts, frame.bed, h),
-            SeriesKind::BackHeight => probe::back_height(parts, frame.left, h),
+            SeriesKind::FrontX => probe::front_x(parts, self.bulk(), frame.bed, h),
+            SeriesKind::BackHeight => probe::back_height(parts, self.bulk(), frame.left, h),
             SeriesKind::BottomPressure => {
                 probe::bed_pressure(parts, sim.water(), sim.g(), frame.bed, h, f64::MIN, f64::MAX)
             }
@@ -134,6 +154,27 @@ impl<const D: usize> Measure<'_, D> {
             SeriesKind::InflowMass => sim.boundaries().mass_in(),
             SeriesKind::OutflowMass => sim.boundaries().mass_out(),
             SeriesKind::Dt => sim.last_dt().0,
+            SeriesKind::SectionDepth => section.map_or(f64::NAN, |k| self.probe().depth(self.scene.sections[k].x)),
+        }
+    }
+
+    /// The depth threshold of `jump_toe`: the metric's `level`, or halfway
+    /// between the first side inflow's depth and the first hydrostatic
+    /// outflow's level above its bed (validation makes sure one exists).
+    fn toe_level(&self, k: usize) -> f64 {
+        let scene = self.scene;
+        if let Some(l) = scene.metrics[k].level {
+            return l;
+        }
+        let inflow = scene.inflow.iter().find(|i| i.face.axis() == 0).map(|i| i.max[1] - i.min[1]);
+        let outflow = scene
+            .outflow
+            .iter()
+            .find(|o| o.pressure != crate::spec::OutflowPressure::Zero)
+            .and_then(|o| o.level.map(|l| l - o.min[1].max(self.frame.bed)));
+        match (inflow, outflow) {
+            (Some(y1), Some(y2)) => 0.5 * (y1 + y2),
+            _ => f64::NAN,
         }
     }
 
@@ -201,7 +242,7 @@ impl<const D: usize> Measure<'_, D> {
                 let v = probe::bed_pressure(parts, water, g, bed, h, lo, hi);
                 (v, self.reference_depth().map(|d| rho0 * g * d))
             }
-            MetricKind::FrontX => (probe::front_x(parts, bed, h), None),
+            MetricKind::FrontX => (probe::front_x(parts, self.bulk(), bed, h), None),
             MetricKind::Depth => {
                 let probe = self.probe();
                 let n = ((to - from) / h).round().max(1.0) as usize;
@@ -259,6 +300,13 @@ impl<const D: usize> Measure<'_, D> {
                     }
                 }
                 (if v > 0.0 { sv / v } else { f64::NAN }, None)
+            }
+            MetricKind::JumpToe => {
+                let (lo, hi) = (spec.from.unwrap_or(xlo), spec.to.unwrap_or(xhi));
+                let (level, probe) = (self.toe_level(k), self.probe());
+                let n = ((hi - lo) / (0.25 * h)).ceil().max(1.0) as usize;
+                let toe = (0..=n).map(|i| lo + (hi - lo) * i as f64 / n as f64).find(|&x| probe.depth(x) > level);
+                (toe.unwrap_or(f64::NAN), None)
             }
             MetricKind::MomentumResidual => {
                 let name = spec.section.as_deref().unwrap_or_default();

@@ -28,6 +28,9 @@ pub enum SeriesKind {
     OutflowMass,
     /// Time step.
     Dt,
+    /// Water depth at every section of the scene (one series per section,
+    /// named `section_depth.NAME`), measured like a section's depth.
+    SectionDepth,
 }
 
 /// End-of-run scalar results a scene can ask for.
@@ -72,6 +75,10 @@ pub enum MetricKind {
     HeadOverCrest,
     /// Volume-averaged speed |v| of the points over `[from, to]`.
     MeanSpeed,
+    /// Toe of a hydraulic jump: the first x in `[from, to]` where the depth
+    /// rises above `level` (by default halfway between the inflow depth and
+    /// the downstream level). Windowed, its slope is the toe's drift speed.
+    JumpToe,
 }
 
 impl MetricKind {
