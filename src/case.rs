@@ -6,7 +6,7 @@ use anyhow::Context;
 use mpflow_solver::Scene;
 
 /// Shipped presets, by name, compiled into the binary.
-pub const PRESETS: [(&str, &str); 10] = [
+pub const PRESETS: [(&str, &str); 11] = [
     ("free-overfall", include_str!("../cases/free-overfall.toml")),
     ("uniform-channel", include_str!("../cases/uniform-channel.toml")),
     ("hydrostatic-column", include_str!("../cases/hydrostatic-column.toml")),
@@ -17,6 +17,7 @@ pub const PRESETS: [(&str, &str); 10] = [
     ("sloped-channel", include_str!("../cases/sloped-channel.toml")),
     ("dyke-overtopping", include_str!("../cases/dyke-overtopping.toml")),
     ("free-overfall-polygon", include_str!("../cases/free-overfall-polygon.toml")),
+    ("hydraulic-jump", include_str!("../cases/hydraulic-jump.toml")),
 ];
 
 /// TOML text of a preset.

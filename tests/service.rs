@@ -273,7 +273,13 @@ async fn cancel_running_and_queued_jobs() {
     assert_eq!(state(&done), JobState::Succeeded, "{}", done.error);
     let e = c.cancel_job(pb::CancelJobRequest { id: done.id.clone() }).await.unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition);
-    let e = c.get_result(pb::GetResultRequest { id: running.id.clone() }).await.unwrap_err();
+    // The cancelled run keeps what it measured; the job cancelled in the queue has nothing.
+    let partial = c.get_result(pb::GetResultRequest { id: running.id.clone() }).await.unwrap().into_inner();
+    let failure = partial.failure.clone().expect("a cancelled run says so");
+    assert_eq!(failure.kind, "cancelled");
+    assert!(partial.steps > 0 && failure.step == partial.steps, "{partial:?}");
+    assert!(partial.report_json.contains("\"failure\""));
+    let e = c.get_result(pb::GetResultRequest { id: queued.id.clone() }).await.unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition);
     server.stop().await;
 }
@@ -293,9 +299,13 @@ async fn an_unstable_run_fails_with_the_solvers_message() {
     };
     assert_eq!(state(&last), JobState::Failed);
     assert!(last.error.contains("unstable at step"), "{}", last.error);
-    let e = c.get_result(pb::GetResultRequest { id: job.id.clone() }).await.unwrap_err();
-    assert_eq!(e.code(), Code::FailedPrecondition);
-    assert!(e.message().contains("FAILED") && e.message().contains("unstable"), "{}", e.message());
+    // Its result is what it measured up to the failure, and says where it stopped.
+    let r = c.get_result(pb::GetResultRequest { id: job.id.clone() }).await.unwrap().into_inner();
+    let failure = r.failure.clone().expect("a failed run says so");
+    assert_eq!(failure.kind, "unstable");
+    assert!(failure.error.contains("unstable at step"), "{}", failure.error);
+    assert!(r.steps > 0 && r.end_time < 0.05 && (failure.time - r.end_time).abs() < 1e-12, "{r:?}");
+    assert!(r.mass.is_some_and(|m| m.initial > 0.0));
     server.stop().await;
 }
 

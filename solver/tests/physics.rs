@@ -213,6 +213,26 @@ fn cancel_flag_stops_the_run() {
     assert_eq!(err.report.and_then(|r| r.failure).map(|f| f.kind), Some("cancelled".to_string()));
 }
 
+/// The report of a run stopped before it filled its channel (empty surface
+/// bins, metrics without samples: NaN, written as JSON null) reads back:
+/// the service stores it and serves it as the job's result.
+#[test]
+fn a_stopped_runs_report_reads_back_from_json() {
+    let scene = Scene::from_toml_file(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../cases/free-overfall.toml"
+    )))
+    .unwrap()
+    .with_overrides(&["mesh.cell=0.03"])
+    .unwrap();
+    let err = mpflow_solver::run(&scene, &mut Silent, &AtomicBool::new(true)).unwrap_err();
+    let report = err.report.expect("a report of what was measured");
+    let json = serde_json::to_string(&report).unwrap();
+    assert!(json.contains("null"), "the case should exercise NaN values");
+    let back: mpflow_solver::Report = serde_json::from_str(&json).unwrap();
+    assert_eq!(serde_json::to_string(&back).unwrap(), json);
+}
+
 /// A block of water thrown up at 2.5 m/s in a closed box hits the ceiling
 /// (at about 1.8 m/s, t ≈ 0.07 s) and falls back: separable walls let it
 /// go. With the bilateral walls of before, the water that reached the
@@ -249,6 +269,50 @@ fn water_thrown_at_the_ceiling_falls_back() {
     assert!(r.mass.balance_error < 1e-12);
     assert!(stuck < 0.02, "{:.1} % of the water still on the ceiling", stuck * 100.0);
     assert!(glued > 0.03 && glued > 4.0 * stuck, "the bilateral control should hold water on the ceiling ({glued:.3})");
+}
+
+/// Spray leaves through a top face given as an outflow and is counted, the
+/// rest falls back: a block between y = 0.02 and 0.06 m thrown up at
+/// 1.772 m/s (ballistic rise 0.16 m) in free flight (zero stress) keeps its
+/// shape, so its upper half, above y = 0.04 m, crosses the open top at
+/// y = 0.2 m and the lower half turns below it. The mass balance closes with
+/// the outflow's count.
+#[test]
+fn spray_leaves_through_an_open_top_and_is_counted() {
+    let scene = Scene::from_toml_str(
+        r#"
+        name = "open-top"
+        [mesh]
+        cell = 0.01
+        boxes = [{ min = [0.0, 0.0], max = [0.2, 0.2] }]
+        [time]
+        end = 0.3
+        [[water]]
+        min = [0.05, 0.02]
+        max = [0.15, 0.06]
+        stress = "zero"
+        velocity = [0.0, 1.772]
+        [[outflow]]
+        face = "top"
+        min = [0.0, 0.2]
+        max = [0.2, 0.2]
+        pressure = "zero"
+        "#,
+    )
+    .unwrap();
+    let (sim, r) = run_to_end::<2>(&scene);
+    let out = r.mass.outflow / r.mass.initial;
+    let p = sim.particles();
+    let falling = p.v.iter().filter(|v| v[1] < 0.0).count() as f64 / p.len().max(1) as f64;
+    println!(
+        "left through the top: {:.1} % of the water; {} points remain, {:.0} % falling",
+        out * 100.0,
+        p.len(),
+        falling * 100.0
+    );
+    assert!((out - 0.5).abs() < 0.05, "{:.1} % left, half expected", out * 100.0);
+    assert!(falling > 0.95, "the rest falls back");
+    assert!(r.mass.balance_error < 1e-12, "{}", r.mass.balance_error);
 }
 
 /// A droplet far from any wall, a few points in one cell: detached, it

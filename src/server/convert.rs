@@ -117,6 +117,12 @@ pub fn result(job_id: i64, r: &Report, report_json: String) -> pb::CaseResult {
         steps: r.steps,
         end_time: r.end_time,
         report_json,
+        failure: r.failure.as_ref().map(|f| pb::RunFailure {
+            kind: f.kind.clone(),
+            error: f.error.clone(),
+            step: f.step,
+            time: f.time,
+        }),
     }
 }
 

@@ -254,8 +254,17 @@ impl Simulations {
     #[tracing::instrument(name = "GetResult", skip_all, fields(id = %truncate(&req.get_ref().id, 24)))]
     async fn get_result_inner(&self, req: Request<pb::GetResultRequest>) -> Result<Response<pb::CaseResult>, Status> {
         let r = self.record(&req.get_ref().id).await?;
+        // A run that failed or was cancelled keeps what it measured up to then
+        // (`failure` set); one that never ran has no result.
+        let stored = match r.state {
+            State::Succeeded | State::Failed | State::Cancelled => {
+                self.ctx.store.report(r.id).await.map_err(internal)?
+            }
+            _ => None,
+        };
         match r.state {
             State::Succeeded => {}
+            _ if stored.is_some() => {}
             State::Failed => {
                 return Err(Status::failed_precondition(format!(
                     "job {} FAILED ({}); it has no result",
@@ -272,7 +281,6 @@ impl Simulations {
             }
         }
         let id = r.id;
-        let stored = self.ctx.store.report(id).await.map_err(internal)?;
         let data_dir = self.ctx.config.data_dir.clone();
         let res = tokio::task::spawn_blocking(move || -> Result<pb::CaseResult, String> {
             let json = match stored {

@@ -71,8 +71,9 @@ pub async fn worker(ctx: Arc<Shared>, n: usize) {
 enum Outcome {
     /// The run finished with this report (and its JSON).
     Done { report: Box<Report>, json: String },
-    /// The solver stopped with an error.
-    Solver(SolverError),
+    /// The solver stopped with an error; the JSON of the report of what it
+    /// measured up to then, when there is one.
+    Solver(SolverError, Option<String>),
     /// The run finished but its report could not be stored.
     Storage(String),
 }
@@ -104,7 +105,7 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
     let (stop_publisher, stopped) = tokio::sync::oneshot::channel();
     let publisher = tokio::spawn(relay::publish(ctx.clone(), live.clone(), stopped));
     let outcome = match Scene::from_toml_str(&job.scene_toml) {
-        Err(e) => Outcome::Solver(e.into()),
+        Err(e) => Outcome::Solver(e.into(), None),
         Ok(scene) => {
             let pool = ctx.pool.clone();
             let observer_live = live.clone();
@@ -117,7 +118,10 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
                         Ok(json) => Outcome::Done { report: Box::new(report), json },
                         Err(e) => Outcome::Storage(format!("writing the report: {e}")),
                     },
-                    Err(e) => Outcome::Solver(e.error),
+                    Err(e) => {
+                        let json = e.report.as_ref().and_then(|r| serde_json::to_string(r).ok());
+                        Outcome::Solver(e.error, json)
+                    }
                 }
             });
             match task.await {
@@ -158,17 +162,18 @@ async fn finish(ctx: &Shared, job: &JobRecord, live: &LiveJob, outcome: Outcome)
             ctx.record_throughput(report.particle_steps_per_second);
             ctx.store.finish(job.id, me, State::Succeeded, None, Some(&json)).await
         }
-        Outcome::Solver(SolverError::Cancelled { step, time }) if !live.user_cancel.load(Ordering::SeqCst) => {
+        Outcome::Solver(SolverError::Cancelled { step, time }, _) if !live.user_cancel.load(Ordering::SeqCst) => {
             info!(step, time, "stopped by shutdown; back in the queue");
             ctx.store.requeue(job.id, me).await
         }
-        Outcome::Solver(e @ SolverError::Cancelled { .. }) => {
+        Outcome::Solver(e @ SolverError::Cancelled { .. }, json) => {
             info!("cancelled: {e}");
-            ctx.store.finish(job.id, me, State::Cancelled, Some(&error(&e.to_string())), None).await
+            ctx.store.finish(job.id, me, State::Cancelled, Some(&error(&e.to_string())), json.as_deref()).await
         }
-        Outcome::Solver(e) => {
+        // What the run measured up to its failure is kept as its result.
+        Outcome::Solver(e, json) => {
             warn!("failed: {e}");
-            ctx.store.finish(job.id, me, State::Failed, Some(&error(&e.to_string())), None).await
+            ctx.store.finish(job.id, me, State::Failed, Some(&error(&e.to_string())), json.as_deref()).await
         }
         Outcome::Storage(msg) => {
             error!("failed: {msg}");

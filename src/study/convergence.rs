@@ -22,6 +22,11 @@ pub struct Args {
     /// Overrides applied to every run.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// When each run is read: as the case says (`case`: to steady state for
+    /// the shipped inflow cases), or at the paper's t = 2 s (`paper`: no
+    /// steady-state end, `time.end = 2`).
+    #[arg(long, value_enum, default_value_t = Protocol::Case)]
+    pub protocol: Protocol,
     /// Output folder for the CSV, Markdown table and plot.
     #[arg(long, default_value = "study-convergence")]
     pub out: PathBuf,
@@ -31,6 +36,15 @@ pub struct Args {
     /// Worker threads per run.
     #[arg(long)]
     pub threads: Option<usize>,
+}
+
+/// When a run of the study is read.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Protocol {
+    /// As the case says (`time.steady`, `time.end`).
+    Case,
+    /// The paper's: at t = 2 s, whether steady or not.
+    Paper,
 }
 
 /// One run of the matrix.
@@ -52,6 +66,10 @@ pub struct Row {
     pub wall_seconds: f64,
     /// Particle-steps per second.
     pub particle_steps_per_second: f64,
+    /// Simulated time the run was read at (s).
+    pub end_time: f64,
+    /// When it was judged steady, if it was.
+    pub steady_at: Option<f64>,
     /// Metric name → (value, relative error).
     pub metrics: Vec<(String, f64, Option<f64>)>,
     /// The solver's error, when the run failed.
@@ -63,7 +81,11 @@ const PAPER: [(f64, f64); 3] = [(0.03, 0.0344), (0.01, 0.0190), (0.005, 0.0188)]
 
 /// Runs the study.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let base = crate::case::load(&args.case, &args.set)?;
+    let mut base = crate::case::load(&args.case, &args.set)?;
+    if args.protocol == Protocol::Paper {
+        base.time.steady = None;
+        base.time.end = 2.0;
+    }
     let ppes = if args.ppe.is_empty() {
         let s = mpflow_solver::core::seeding::supported_counts(base.dimension);
         let mut v = vec![4, 8];
@@ -91,6 +113,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     dt: r.dt,
                     wall_seconds: r.wall_seconds,
                     particle_steps_per_second: r.particle_steps_per_second,
+                    end_time: r.end_time,
+                    steady_at: r.steady_at,
                     metrics: r.metrics.iter().map(|m| (m.name.clone(), m.value, m.relative_error)).collect(),
                     error: None,
                 },
@@ -103,15 +127,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     dt: 0.0,
                     wall_seconds: 0.0,
                     particle_steps_per_second: 0.0,
+                    end_time: 0.0,
+                    steady_at: None,
                     metrics: Vec::new(),
                     error: Some(e.to_string()),
                 },
             };
             eprintln!(
-                "[{}/{total}] cell {cell} PPE {ppe}: {:.1} s wall, {} points{}",
+                "[{}/{total}] cell {cell} PPE {ppe}: {:.1} s wall, {} points, read at t = {:.2} s{}{}",
                 rows.len() + 1,
                 row.wall_seconds,
                 row.particles,
+                row.end_time,
+                if row.steady_at.is_some() { " (steady)" } else { "" },
                 row.metrics
                     .first()
                     .map(|m| format!(", {} = {:.5} ({:.2} %)", m.0, m.1, m.2.unwrap_or(0.0) * 100.0))
@@ -150,7 +178,7 @@ fn csv(rows: &[Row]) -> String {
     for n in &names {
         s += &format!(",{n},{n}_relative_error");
     }
-    s += ",error\n";
+    s += ",error,end_time,steady_at\n";
     for r in rows {
         s += &format!(
             "{},{},{},{},{},{:e},{:.3},{:.0}",
@@ -162,7 +190,8 @@ fn csv(rows: &[Row]) -> String {
                 None => s += ",,",
             }
         }
-        s += &format!(",{}\n", r.error.clone().unwrap_or_default().replace(',', ";"));
+        let steady = r.steady_at.map_or(String::new(), |t| t.to_string());
+        s += &format!(",{},{},{steady}\n", r.error.clone().unwrap_or_default().replace(',', ";"), r.end_time);
     }
     s
 }
@@ -170,17 +199,17 @@ fn csv(rows: &[Row]) -> String {
 fn markdown(rows: &[Row], case: &str) -> String {
     let names = metric_names(rows);
     let mut s = format!(
-        "Convergence of `{case}`\n\n| cell (m) | PPE | D | particles | steps | Δt (s) | wall (s) | Mpart-steps/s |"
+        "Convergence of `{case}`\n\n| cell (m) | PPE | D | particles | steps | Δt (s) | wall (s) | Mpart-steps/s | read at t (s) |"
     );
     for n in &names {
         s += &format!(" {n} | error |");
     }
-    s += "\n|---|---|---|---|---|---|---|---|";
+    s += "\n|---|---|---|---|---|---|---|---|---|";
     s += &"---|---|".repeat(names.len());
     s += "\n";
     for r in rows {
         s += &format!(
-            "| {} | {} | {} | {} | {} | {:.3e} | {:.1} | {:.2} |",
+            "| {} | {} | {} | {} | {} | {:.3e} | {:.1} | {:.2} | {:.2}{} |",
             r.cell,
             r.ppe,
             r.dimension,
@@ -188,7 +217,9 @@ fn markdown(rows: &[Row], case: &str) -> String {
             r.steps,
             r.dt,
             r.wall_seconds,
-            r.particle_steps_per_second / 1e6
+            r.particle_steps_per_second / 1e6,
+            r.end_time,
+            if r.steady_at.is_some() { " steady" } else { "" }
         );
         for n in &names {
             match r.metrics.iter().find(|m| &m.0 == n) {

@@ -39,8 +39,11 @@ pub struct Variant {
 /// resolution and geometry extremes.
 pub fn variants() -> Vec<Variant> {
     let v = |name, case, set: &[&str]| Variant { name, case, set: set.iter().map(|s| s.to_string()).collect() };
-    let dam = ["mesh.cell=0.005", "time.end=0.1"];
-    let col = ["water.0.stress=zero", "mesh.cell=0.01", "time.end=0.1"];
+    // Budgets reach the flow each variant tests: the dam break hits the far
+    // wall at ≈ 0.3 s and its splash comes back; the columns settle; the
+    // channels flow through many times; the jump forms its roller.
+    let dam = ["mesh.cell=0.005", "time.end=1.0"];
+    let col = ["water.0.stress=zero", "mesh.cell=0.01", "time.end=0.5"];
     let chan = ["mesh.cell=0.01", "time.end=0.3", "sections=[]", "metrics=[]"];
     let join = |a: &[&str], b: &[&str]| -> Vec<String> { a.iter().chain(b).map(|s| s.to_string()).collect() };
     vec![
@@ -58,22 +61,18 @@ pub fn variants() -> Vec<Variant> {
         v(
             "K paper / 10 (2e6 Pa), free overfall",
             "free-overfall",
-            &["mesh.cell=0.03", "time.end=1.0", "material.bulk_modulus=2e6"],
+            &["mesh.cell=0.03", "time.end=4.0", "material.bulk_modulus=2e6"],
         ),
         Variant { name: "Courant 0.5", case: "dam-break", set: join(&dam, &["time.courant=0.5"]) },
         Variant { name: "Courant 0.98", case: "dam-break", set: join(&dam, &["time.courant=0.98"]) },
         Variant { name: "Courant 1.2", case: "dam-break", set: join(&dam, &["time.courant=1.2"]) },
         Variant { name: "Courant 2.0", case: "dam-break", set: join(&dam, &["time.courant=2.0"]) },
         Variant { name: "Courant 2.0 column", case: "hydrostatic-column", set: join(&col, &["time.courant=2.0"]) },
-        Variant {
-            name: "inflow 5 m/s",
-            case: "uniform-channel",
-            set: join(&chan, &["inflow.0.velocity=5.0", "time.end=0.1"]),
-        },
+        Variant { name: "inflow 5 m/s", case: "uniform-channel", set: join(&chan, &["inflow.0.velocity=5.0"]) },
         Variant {
             name: "inflow 10 m/s",
             case: "uniform-channel",
-            set: join(&chan, &["inflow.0.velocity=10.0", "time.end=0.05"]),
+            set: join(&chan, &["inflow.0.velocity=10.0", "time.end=0.2"]),
         },
         Variant { name: "viscosity 0", case: "hydrostatic-column", set: join(&col, &["material.viscosity=0"]) },
         Variant { name: "viscosity 1e-3", case: "hydrostatic-column", set: join(&col, &["material.viscosity=1e-3"]) },
@@ -104,11 +103,25 @@ pub fn variants() -> Vec<Variant> {
                 "mesh.cell=0.1",
                 "mesh.boxes=[{min = [0.0, 0.0], max = [25.0, 12.0]}]",
                 "water.0.max=[5.0, 10.0]",
-                "time.end=1.0",
+                // The front reaches the far wall at ≈ 1.2 s and runs up it.
+                "time.end=3.0",
                 "output.series=[]",
             ],
         ),
         Variant { name: "gravity off", case: "dam-break", set: join(&dam, &["gravity=[0.0, 0.0]"]) },
+        v(
+            "hydraulic jump F1 = 4",
+            "hydraulic-jump",
+            &[
+                "time.end=3.0",
+                "inflow.0.velocity=2.5056",
+                "water.0.velocity=[2.5056, 0.0]",
+                "water.1.max=[2.0, 0.20715]",
+                "water.1.velocity=[0.48382, 0.0]",
+                "outflow.0.level=0.20715",
+                "metrics=[]",
+            ],
+        ),
     ]
 }
 

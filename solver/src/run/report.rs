@@ -40,6 +40,12 @@ fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> 
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
+/// JSON has no NaN or infinity (serde_json writes null): read those back as NaN.
+fn drifts_nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<(String, f64)>, D::Error> {
+    let v = Vec::<(String, Option<f64>)>::deserialize(d)?;
+    Ok(v.into_iter().map(|(k, x)| (k, x.unwrap_or(f64::NAN))).collect())
+}
+
 impl Metric {
     /// A metric with its error computed.
     pub fn new(name: &str, value: f64, reference: Option<f64>) -> Self {
@@ -210,7 +216,9 @@ pub struct SteadyReport {
     /// Outflow mass over inflow mass in the last window, for a scene with both.
     pub outflow_ratio: Option<f64>,
     /// For each windowed metric judged: the change of its mean from the
-    /// window before, over its scale.
+    /// window before, over its scale (null in JSON when there was no
+    /// window to compare with).
+    #[serde(deserialize_with = "drifts_nan_if_null")]
     pub drifts: Vec<(String, f64)>,
 }
 

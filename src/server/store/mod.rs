@@ -511,7 +511,8 @@ impl Store {
             .collect()
     }
 
-    /// The stored result of a job, if it has one.
+    /// The stored result of a finished job, if it has one: a succeeded run's,
+    /// or what a failed or cancelled run measured up to where it stopped.
     pub async fn report(&self, id: i64) -> Result<Option<StoredReport>, StoreError> {
         let (json, path): (Option<String>, Option<String>) = each!(self, b => b.report(id).await?);
         Ok(json.map(StoredReport::Json).or(path.map(StoredReport::File)))

@@ -268,11 +268,12 @@ impl Postgres {
     }
 
     pub(super) async fn report(&self, id: i64) -> Result<(Option<String>, Option<String>), StoreError> {
-        let row: Option<(Option<String>, Option<String>)> =
-            sqlx::query_as("SELECT report_json, result_path FROM jobs WHERE id = $1 AND state = 'SUCCEEDED'")
-                .bind(id)
-                .fetch_optional(&self.pool)
-                .await?;
+        let row: Option<(Option<String>, Option<String>)> = sqlx::query_as(
+            "SELECT report_json, result_path FROM jobs WHERE id = $1 AND state IN ('SUCCEEDED', 'FAILED', 'CANCELLED')",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
         Ok(row.unwrap_or((None, None)))
     }
 
