@@ -108,6 +108,19 @@ pub fn variants() -> Vec<Variant> {
                 "output.series=[]",
             ],
         ),
+        // The same with c ≥ 10 × the ≈ 20 m/s of the front: K = ρ (447 m/s)².
+        v(
+            "tall dam break (10 m), K 2e8 Pa",
+            "dam-break",
+            &[
+                "mesh.cell=0.1",
+                "mesh.boxes=[{min = [0.0, 0.0], max = [25.0, 12.0]}]",
+                "water.0.max=[5.0, 10.0]",
+                "time.end=3.0",
+                "output.series=[]",
+                "material.bulk_modulus=2e8",
+            ],
+        ),
         Variant { name: "gravity off", case: "dam-break", set: join(&dam, &["gravity=[0.0, 0.0]"]) },
         v(
             "hydraulic jump F1 = 4",
@@ -125,6 +138,10 @@ pub fn variants() -> Vec<Variant> {
     ]
 }
 
+/// Relative energy growth of a closed scene above which a run that the
+/// monitor let through counts as unstable.
+pub const ENERGY_GROWTH: f64 = 0.05;
+
 /// Result of one variant.
 #[derive(Debug, Clone, Serialize)]
 pub struct Row {
@@ -134,7 +151,9 @@ pub struct Row {
     pub case: String,
     /// Overrides.
     pub overrides: Vec<String>,
-    /// True when the run reached its budget without the monitor stopping it.
+    /// True when the run reached its budget without the monitor stopping it
+    /// and, in a closed scene, without its energy growing by more than
+    /// [`ENERGY_GROWTH`].
     pub stable: bool,
     /// The solver's error when not.
     pub reason: Option<String>,
@@ -180,12 +199,16 @@ pub fn run_variant(v: &Variant, max_steps: u64, threads: Option<usize>) -> anyho
     Ok(match res {
         Ok(r) => {
             let ratio = c / r.stability.max_speed.max(1e-12);
+            // A closed scene cannot gain energy: growth past the few per cent
+            // of the pressure waves is an instability the monitor's bounds
+            // did not catch.
+            let grew = r.stability.energy_drift.filter(|&e| e > ENERGY_GROWTH);
             Row {
                 name: v.name.into(),
                 case: v.case.into(),
                 overrides: v.set.clone(),
-                stable: true,
-                reason: None,
+                stable: grew.is_none(),
+                reason: grew.map(|e| format!("energy grew by {:.0} % in a closed scene", e * 100.0)),
                 dt: r.dt,
                 dt_limit: r.dt_limit.clone(),
                 steps: r.steps,

@@ -55,7 +55,7 @@ impl IntegrationRule {
 /// rule's threshold, or when it is not at the free surface — every node's
 /// fill ratio (mapped point volume over the node's share of element volume)
 /// is at least `fills.surface` — or when it lies next to an outflow opening
-/// (`outlet`). The surface test is Anura3D's: only elements that hold
+/// (`outlet`) and holds more than spray. The surface test is Anura3D's: only elements that hold
 /// free-surface points are integrated at the points, so the count of points
 /// an interior element happens to hold as the point lattice crosses the grid
 /// does not switch its integration. Filled elements are Gauss-integrated,
@@ -91,8 +91,10 @@ pub fn classify<const D: usize>(
         let nodes = mesh.element_nodes(e);
         let fill_at_least =
             |share: f64| nodes[..=D].iter().all(|&n| full_volume[n] <= 0.0 || node_volume[n] >= share * full_volume[n]);
-        *f = v > 0.0 && (v >= rule.filled_volume || outlet[e] || fill_at_least(fills.surface));
-        *det = v > 0.0 && !*f && nearly_empty(&nodes[..=D], node_volume, full_volume, fills.detached);
+        // Spray next to an opening is spray: the opening's rule is for the bulk.
+        let spray = v > 0.0 && nearly_empty(&nodes[..=D], node_volume, full_volume, fills.detached);
+        *f = v > 0.0 && (v >= rule.filled_volume || (outlet[e] && !spray) || fill_at_least(fills.surface));
+        *det = !*f && spray;
     });
 }
 

@@ -90,12 +90,15 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
 
     // Which elements are filled (Gauss-integrated, smoothed, no free surface).
     let opt = &sim.options;
+    let spray = |e: usize| {
+        ev_vol[e] > 0.0 && nearly_empty(&mesh.element_nodes(e)[..=D], &vol, &nc.full_volume, opt.detached_fill)
+    };
     let filled: Vec<bool> = (0..ne)
         .map(|e| {
             let v = ev_vol[e];
             v > 0.0
                 && (v >= sim.rule.filled_volume * open[e]
-                    || sim.outlet[e]
+                    || (sim.outlet[e] && !spray(e))
                     || mesh.element_nodes(e)[..=D]
                         .iter()
                         .all(|&nd| nc.full_volume[nd] <= 0.0 || vol[nd] >= opt.free_surface_fill * nc.full_volume[nd]))
