@@ -94,7 +94,7 @@ fn bad_solids_are_refused_naming_the_field() {
 /// Water at rest against sloped walls for 1 s: pressure within 1 % of
 /// hydrostatic away from the surface and no currents above 1e-3 m/s. This
 /// is the issue's target; the cut-cell walls do not meet it yet
-/// (docs/VALIDATION.md, "Solid walls"), so it is not in the default run.
+/// (docs/VALIDATION.md, "Structures (issue 12)"), so it is not in the default run.
 #[test]
 #[ignore]
 fn trapezoid_at_rest() {
@@ -103,5 +103,84 @@ fn trapezoid_at_rest() {
         let (err, vmax) = (metric(&r, "hydrostatic_error"), metric(&r, "max_speed"));
         println!("{dim}D: hydrostatic error {:.2} %, largest speed {vmax:.2e} m/s", err * 100.0);
         assert!(err < 0.01 && vmax < 1e-3, "{dim}D: {err}, {vmax}");
+    }
+}
+
+/// Steady-state settings for the structure cases: the run ends once the
+/// outflow matches the inflow and the windowed metrics stop drifting.
+const STEADY: [&str; 2] = ["time.steady={ window = 1.0, tolerance = 0.01 }", "time.end=12"];
+
+/// Broad-crested weir, frictionless, at the shipped cell (0.01 m) and at
+/// steady state: the energy head upstream over the crest is H = 1.5 y_c
+/// within 2 % at two discharges (about 2 and 3 min each on one core). At
+/// 0.02 m (y_c three cells) H comes out 19 % high, so there is no coarse
+/// variant in the default run.
+#[test]
+#[ignore]
+fn broad_crested_weir_head_is_one_and_a_half_critical_depths() {
+    for (q, yc) in [(0.05, 0.06341), (0.03, 0.04510)] {
+        let (dq, dyc) = (format!("inflow.0.discharge={q}"), format!("output.critical_depth={yc}"));
+        let mut o = vec![dq.as_str(), dyc.as_str()];
+        o.extend(STEADY);
+        let r = run(&case("broad-crested-weir", &o));
+        let h = metric(&r, "head_over_crest");
+        println!("q = {q}: H = {h:.5} m, 1.5 y_c = {:.5} m, steady at {:?} s", 1.5 * yc, r.steady_at);
+        assert!(r.steady_at.is_some(), "q = {q}: not steady");
+        assert!((h - 1.5 * yc).abs() <= 0.02 * 1.5 * yc, "q = {q}: {h}");
+    }
+}
+
+/// The free overfall with a polygon drop at the validation cell (0.01 m)
+/// and the shipped end time: the box overfall's brink depth within 0.3 %
+/// (about 1 min each).
+#[test]
+#[ignore]
+fn overfall_with_a_polygon_drop_at_cell_001() {
+    let o = ["mesh.cell=0.01"];
+    let (a, b) = (
+        metric(&run(&case("free-overfall", &o)), "brink_depth"),
+        metric(&run(&case("free-overfall-polygon", &o)), "brink_depth"),
+    );
+    println!("brink depth: boxes {a:.6} m, polygon {b:.6} m");
+    assert!((a - b).abs() <= 0.003 * a, "{a} vs {b}");
+}
+
+/// Broad-crested weir, frictionless, steady, cell 0.01 m: the depth over
+/// the middle of the crest (x 0.95–1.15 m) against y_c within 3 %. This is
+/// the issue's target; it is not met (0.89 y_c at q = 0.05, 0.84 y_c at
+/// q = 0.03): the frictionless stream passes y_c 0.1–0.15 m into the crest
+/// and is supercritical over its middle (docs/VALIDATION.md, "Structures (issue 12)").
+#[test]
+#[ignore]
+fn broad_crested_weir_depth_on_the_crest_is_critical() {
+    for (q, yc) in [(0.05, 0.06341), (0.03, 0.04510)] {
+        let (dq, dyc) = (format!("inflow.0.discharge={q}"), format!("output.critical_depth={yc}"));
+        let mut o = vec![dq.as_str(), dyc.as_str()];
+        o.extend(STEADY);
+        let y = metric(&run(&case("broad-crested-weir", &o)), "depth");
+        println!("q = {q}: depth on the crest {y:.5} m, y_c = {yc:.5} m");
+        assert!((y - yc).abs() <= 0.03 * yc, "q = {q}: {y}");
+    }
+}
+
+/// Sloped channel with Manning's n = 0.012, cell 0.01 m, at steady state:
+/// the depth over x 2–3 m against Manning's normal depth within 5 % at
+/// S = 0.01 and 0.004 (about 5 and 10 min). This is the issue's target; it
+/// is not met (docs/VALIDATION.md, "Structures (issue 12)"): +7 % at S = 0.01, and at
+/// S = 0.004 the depth falls from y_n to −5.7 % by 11.3 s, when the run
+/// stops with a point at the outfall above the density band.
+#[test]
+#[ignore]
+fn sloped_channel_reaches_the_manning_normal_depth() {
+    let second = ["gravity=[0.039239, -9.809922]", "water.0.max=[4.0, 0.0927]", "water.0.velocity=[1.0787, 0.0]"];
+    for (yn, extra) in [(0.0704, &[][..]), (0.0927, &second[..])] {
+        // A tighter steady test than the weir's: at 1 % the S = 0.004 run is
+        // called steady at 2.9 s while its depth still falls 0.6 mm/s.
+        let mut o = vec!["time.steady={ window = 1.0, tolerance = 0.002 }", "time.end=12"];
+        o.extend(extra);
+        let r = run(&case("sloped-channel", &o));
+        let y = metric(&r, "depth");
+        println!("y_n = {yn}: depth {y:.5} m, steady at {:?} s", r.steady_at);
+        assert!((y - yn).abs() <= 0.05 * yn, "y_n = {yn}: {y}");
     }
 }
