@@ -67,6 +67,9 @@ pub enum SolverError {
         /// What broke, with the bound that was crossed.
         what: String,
     },
+    /// A checkpoint to resume from was refused before the run started.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
     /// The caller's cancel flag was raised.
     #[error("cancelled at step {step}, t = {time:.6} s")]
     Cancelled {
@@ -75,4 +78,30 @@ pub enum SolverError {
         /// Simulated time (s).
         time: f64,
     },
+}
+
+/// Why a checkpoint could not be read or resumed.
+#[derive(Debug, Clone, Error, PartialEq)]
+pub enum CheckpointError {
+    /// The bytes are not a checkpoint, are cut short or were altered (bad
+    /// header or checksum, or a body that does not decode).
+    #[error("not a readable checkpoint: {0}")]
+    Corrupt(String),
+    /// A checkpoint of another format version.
+    #[error("checkpoint format version {found}; this solver reads version {expected}")]
+    Version {
+        /// The version in the checkpoint.
+        found: u32,
+        /// The version this solver writes and reads.
+        expected: u32,
+    },
+    /// The checkpoint was taken from a run of another scene.
+    #[error("checkpoint of another scene: it differs in {fields}")]
+    SceneMismatch {
+        /// The top-level scene keys that differ, comma-separated.
+        fields: String,
+    },
+    /// The saved state does not fit the simulation built from the scene.
+    #[error("checkpoint state does not fit the scene: {0}")]
+    Inconsistent(String),
 }

@@ -50,8 +50,9 @@ mod step_tests;
 
 pub use crate::core::timing::{Stage, StageTimes};
 pub use crate::core::Simulation;
-pub use error::{SceneError, SolverError};
+pub use error::{CheckpointError, SceneError, SolverError};
 pub use run::{
-    run, run_simulation, FailureReport, Metric, Observer, Progress, Report, RunError, SectionSample, Silent, Snapshot,
+    run, run_simulation, run_with_checkpoints, CheckpointInfo, Checkpointing, FailureReport, Metric, Observer,
+    Progress, Report, ResumedFrom, RunError, SectionSample, Silent, Snapshot,
 };
 pub use spec::{plan, Plan, Scene};

@@ -18,6 +18,7 @@
 //! | [`particles`], [`seeding`] | material points; where they start |
 //! | [`fields`], [`locations`], [`unchecked`] | nodal and element fields, kept point locations, unchecked access |
 //! | [`timing`] | optional wall-clock timing of the stages |
+//! | [`state`] | the state a checkpoint keeps: save and restore |
 //!
 //! Nothing here reads a scene: the core is built from a [`Setup`] (the
 //! scene is turned into one by [`crate::spec`]), and what a run records is
@@ -38,6 +39,7 @@ pub mod remap;
 pub mod seeding;
 pub mod simulation;
 pub mod solids;
+pub mod state;
 pub mod strain;
 pub mod timestep;
 pub mod timing;

@@ -32,7 +32,7 @@ use crate::core::water::{at_free_surface, Water};
 /// What the point pass saw, for the stability monitor and the report.
 /// Only the extremes are kept: the monitor looks for the offending point
 /// itself, in the rare step that fails.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PassStats {
     /// Largest squared speed.
     pub max_speed2: f64,

@@ -106,9 +106,9 @@ pub struct Simulation<const D: usize> {
     pub(crate) acc: Vec<Accum<D>>,
     /// Per node, the axes the walls held this step (decided with the
     /// accelerations, kept by the remapped velocity).
-    held: Vec<u8>,
+    pub(crate) held: Vec<u8>,
     /// Per solid node, whether its solid held it this step.
-    solid_touching: Vec<bool>,
+    pub(crate) solid_touching: Vec<bool>,
     smoothing: SmoothingScratch,
     sort: SortScratch<D>,
     flags: Vec<u8>,
@@ -116,12 +116,12 @@ pub struct Simulation<const D: usize> {
     removed: Vec<u32>,
     pub(crate) time: f64,
     pub(crate) steps: u64,
-    dt: f64,
-    limit: StepLimit,
-    max_speed: f64,
+    pub(crate) dt: f64,
+    pub(crate) limit: StepLimit,
+    pub(crate) max_speed: f64,
     /// Mass and number of the points at t = 0 (the inflow layers included).
-    initial: (f64, usize),
-    last: Option<StepSummary>,
+    pub(crate) initial: (f64, usize),
+    pub(crate) last: Option<StepSummary>,
     /// Wall time per stage, when switched on ([`Simulation::time_stages`]).
     stage_times: Option<StageTimes>,
 }

@@ -19,7 +19,7 @@
 use crate::core::water::Water;
 
 /// Which bound set the step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StepLimit {
     /// Compression waves (CFL).

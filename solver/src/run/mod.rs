@@ -10,7 +10,9 @@
 //! | [`measure`] | a scene's series, metrics and sections measured on a simulation now |
 //! | [`probe`] | measurements over the points (depths, section integrals, fronts) |
 //! | [`report`] | the report's types |
+//! | [`checkpoint`] | the state of a run as bytes, to resume it ([`run_with_checkpoints`]) |
 
+pub mod checkpoint;
 pub mod measure;
 pub mod observer;
 pub mod probe;
@@ -18,15 +20,16 @@ pub mod recorder;
 pub mod report;
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use crate::core::Simulation;
 use crate::error::{SceneError, SolverError};
 use crate::spec::Scene;
+pub use checkpoint::{inspect, CheckpointInfo};
 use measure::{Frame, Measure};
 pub use observer::{Observer, Progress, Silent, Snapshot};
 use recorder::Recorder;
-pub use report::{FailureReport, Metric, Report, SectionSample, SteadyReport};
+pub use report::{FailureReport, Metric, Report, ResumedFrom, SectionSample, SteadyReport};
 
 /// A run that did not produce a full report: the solver's error, and the
 /// report of what was measured up to the failure when the run had started
@@ -59,14 +62,63 @@ impl From<crate::error::SceneError> for RunError {
 /// A run that goes unstable or is cancelled returns the report of what it
 /// measured up to then inside the error.
 pub fn run(scene: &Scene, observer: &mut dyn Observer, cancel: &AtomicBool) -> Result<Report, RunError> {
+    run_with_checkpoints(scene, observer, cancel, None, None)
+}
+
+/// Where and how often a run hands out checkpoints.
+pub struct Checkpointing<'a> {
+    /// Wall time between two checkpoints.
+    pub every: Duration,
+    /// Receives each checkpoint's bytes (see [`checkpoint`]), between two
+    /// steps; a cancelled run hands one more over before it stops, so that
+    /// it can be resumed where it was.
+    pub sink: &'a mut (dyn FnMut(Vec<u8>) + Send),
+}
+
+/// [`run`], resumed from the checkpoint `resume` when there is one, and
+/// handing out checkpoints as `checkpointing` asks.
+///
+/// A resumed run goes on from the checkpoint's step with everything
+/// recorded before it, and its report is that of the whole run (with
+/// [`Report::resumed_from`] set): at the same thread count bit for bit the
+/// report of a run that never stopped. A checkpoint of another scene, or
+/// one that does not read, is refused with [`SolverError::Checkpoint`]
+/// before anything runs.
+pub fn run_with_checkpoints(
+    scene: &Scene,
+    observer: &mut dyn Observer,
+    cancel: &AtomicBool,
+    resume: Option<&[u8]>,
+    checkpointing: Option<Checkpointing<'_>>,
+) -> Result<Report, RunError> {
+    let body = resume.map(|b| checkpoint::decode(scene, b)).transpose().map_err(SolverError::from)?;
     match scene.dimension {
-        2 => run_simulation(scene, &mut Simulation::<2>::from_scene(scene)?, observer, cancel),
-        3 => run_simulation(scene, &mut Simulation::<3>::from_scene(scene)?, observer, cancel),
+        2 => start::<2>(scene, observer, cancel, body, checkpointing),
+        3 => start::<3>(scene, observer, cancel, body, checkpointing),
         d => {
             Err(SceneError::Invalid { field: "dimension".into(), value: d.to_string(), allowed: "2 or 3".into() }
                 .into())
         }
     }
+}
+
+/// Builds the simulation, puts the checkpoint's state back into it, and drives it.
+fn start<const D: usize>(
+    scene: &Scene,
+    observer: &mut dyn Observer,
+    cancel: &AtomicBool,
+    body: Option<checkpoint::Body>,
+    checkpointing: Option<Checkpointing<'_>>,
+) -> Result<Report, RunError> {
+    let mut sim = Simulation::<D>::from_scene(scene)?;
+    let driver = match body {
+        Some(body) => {
+            sim.restore_state(&body.sim).map_err(SolverError::from)?;
+            Some(body.driver)
+        }
+        None => None,
+    };
+    drive(scene, &mut sim, observer, cancel, driver, checkpointing)
 }
 
 /// What is sampled at a scheduled time.
@@ -86,9 +138,32 @@ pub fn run_simulation<const D: usize>(
     observer: &mut dyn Observer,
     cancel: &AtomicBool,
 ) -> Result<Report, RunError> {
+    drive(scene, sim, observer, cancel, None, None)
+}
+
+/// The loop of [`run_simulation`], from the start or from a checkpoint's
+/// driver state (`sim` then holds the checkpoint's state), handing out
+/// checkpoints at the end of a step, where the loop would begin again.
+fn drive<const D: usize>(
+    scene: &Scene,
+    sim: &mut Simulation<D>,
+    observer: &mut dyn Observer,
+    cancel: &AtomicBool,
+    resumed: Option<checkpoint::DriverState>,
+    mut checkpointing: Option<Checkpointing<'_>>,
+) -> Result<Report, RunError> {
     let end = scene.time.end;
     let eps = 1e-9 * end;
-    let frame = Frame::of::<D>(scene).starting_from(sim);
+    let resumed_from = resumed.is_some().then(|| ResumedFrom { step: sim.steps(), time: sim.time() });
+    let mut frame = Frame::of::<D>(scene).starting_from(sim);
+    let (mut recorder, wall_before) = match resumed {
+        Some(d) => {
+            frame.start = (d.start.0.into(), d.start.1);
+            (d.recorder, d.wall)
+        }
+        None => (Recorder::new(scene, sim), 0.0),
+    };
+    let scene_json = checkpointing.as_ref().map(|_| checkpoint::scene_json(scene));
     // The sampling times the steps land on exactly.
     let mut events: Vec<(f64, Event)> = Vec::new();
     for (k, s) in scene.sections.iter().enumerate() {
@@ -99,12 +174,18 @@ pub fn run_simulation<const D: usize>(
     }
     events.retain(|e| e.0 <= end + eps);
     events.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut next_event = 0;
-    let mut snapshots = 0usize;
-    let mut recorder = Recorder::new(scene, sim);
+    // A resumed run took the samples due before its checkpoint's time (a
+    // checkpoint is taken at the end of a step: those due at its time are not).
+    let mut next_event = events.iter().take_while(|e| e.0 + eps < sim.time()).count();
+    let mut snapshots = events[..next_event].iter().filter(|e| e.1 == Event::Snapshot).count();
 
     let start = Instant::now();
+    let elapsed = || wall_before + start.elapsed().as_secs_f64();
     let mut last_progress = 0.0;
+    let mut last_checkpoint = Instant::now();
+    // The cancel flag as read at the end of the last step: the run stops at
+    // the top of the loop on what the checkpoint (if any) was taken with.
+    let mut cancelled = cancel.load(Ordering::Relaxed);
     let max_steps = scene.time.max_steps.unwrap_or(u64::MAX);
     let mut stopped_early = false;
     loop {
@@ -132,15 +213,16 @@ pub fn run_simulation<const D: usize>(
             break;
         }
         let stop_at = events.get(next_event).map_or(end, |e| e.0.min(end));
-        let stepped = if cancel.load(Ordering::Relaxed) {
+        let stepped = if cancelled {
             Err(SolverError::Cancelled { step: sim.steps(), time: sim.time() })
         } else {
             sim.step_by(landing_step(sim.stable_dt().0, stop_at - sim.time()))
         };
         if let Err(error) = stepped {
-            let wall = start.elapsed().as_secs_f64();
+            let wall = elapsed();
             observer.progress(&Progress::of(sim, end, wall));
             let mut report = recorder.report(&Measure::new(scene, sim, &frame), wall, false);
+            report.resumed_from = resumed_from;
             report.failure = Some(FailureReport {
                 kind: match error {
                     SolverError::Cancelled { .. } => "cancelled",
@@ -154,15 +236,24 @@ pub fn run_simulation<const D: usize>(
             return Err(RunError { error, report: Some(Box::new(report)) });
         }
         recorder.record_step(sim);
-        let wall = start.elapsed().as_secs_f64();
+        let wall = elapsed();
         if wall - last_progress >= 0.2 {
             last_progress = wall;
             observer.progress(&Progress::of(sim, end, wall));
         }
+        cancelled = cancel.load(Ordering::Relaxed);
+        if let (Some(c), Some(json)) = (checkpointing.as_mut(), &scene_json) {
+            if last_checkpoint.elapsed() >= c.every || cancelled {
+                (c.sink)(checkpoint::encode(json, sim, &recorder, &frame, wall));
+                last_checkpoint = Instant::now();
+            }
+        }
     }
-    let wall = start.elapsed().as_secs_f64();
+    let wall = elapsed();
     observer.progress(&Progress::of(sim, end, wall));
-    Ok(recorder.report(&Measure::new(scene, sim, &frame), wall, stopped_early))
+    let mut report = recorder.report(&Measure::new(scene, sim, &frame), wall, stopped_early);
+    report.resumed_from = resumed_from;
+    Ok(report)
 }
 
 /// The step to take when the next sampling time is `remaining` seconds

@@ -28,7 +28,7 @@ use crate::spec::{Contact, MetricKind, OutflowPressure, Scene, SeriesKind, WallK
 pub const METRIC_SAMPLES: usize = 21;
 
 /// Running extremes for the report.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct RunStats {
     max_speed: f64,
     min_density: f64,
@@ -42,7 +42,7 @@ struct RunStats {
 }
 
 /// One time series of the scene: what it measures, at which section, its name.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Series {
     kind: SeriesKind,
     section: Option<usize>,
@@ -51,7 +51,7 @@ struct Series {
 
 /// The history a run that may end at steady state keeps, sampled every
 /// `cadence` seconds from the start.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Steady {
     window: f64,
     tolerance: f64,
@@ -65,7 +65,7 @@ struct Steady {
 }
 
 /// What a run has measured so far.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Recorder {
     stats: RunStats,
     series: BTreeMap<String, Vec<[f64; 2]>>,
@@ -345,6 +345,7 @@ impl Recorder {
             steady_at: steady.as_ref().and_then(|v| v.at),
             steady,
             failure: None,
+            resumed_from: None,
         }
     }
 }

@@ -196,6 +196,21 @@ pub struct Report {
     /// the report then holds what was measured up to that step.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<FailureReport>,
+    /// Where the run was resumed from, when it continued a checkpoint
+    /// ([`crate::run::run_with_checkpoints`]); everything else in the report
+    /// covers the whole run from t = 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resumed_from: Option<ResumedFrom>,
+}
+
+/// The point of a run a checkpoint held, as the report of the resumed run
+/// names it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ResumedFrom {
+    /// Steps taken before the checkpoint.
+    pub step: u64,
+    /// Simulated time of the checkpoint (s).
+    pub time: f64,
 }
 
 /// A steadiness judgement over the last window.

@@ -280,6 +280,62 @@ impl<const D: usize> Inflow<D> {
     }
 }
 
+/// What an inflow changes as a run goes on: the distance the last batch
+/// travelled, the batch it seeds (a discharge inflow re-seeds it as its
+/// depth changes), the counters and, for a discharge inflow, its filtered
+/// depth and owed volume. Saved in a checkpoint ([`crate::core::state`]);
+/// the rest is rebuilt from the scene.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct InflowState {
+    travelled: f64,
+    /// The batch template, `D + 2` numbers a point: position, mass, density.
+    template: Vec<f64>,
+    mass_in: f64,
+    start_mass: f64,
+    batches: u64,
+    /// Depth and owed volume of a discharge inflow.
+    discharge: Option<(f64, f64)>,
+}
+
+impl<const D: usize> Inflow<D> {
+    /// The state a checkpoint keeps.
+    pub fn state(&self) -> InflowState {
+        let mut template = Vec::with_capacity(self.template.len() * (D + 2));
+        for (x, m, rho) in &self.template {
+            template.extend(x.iter());
+            template.extend([*m, *rho]);
+        }
+        InflowState {
+            travelled: self.travelled,
+            template,
+            mass_in: self.mass_in,
+            start_mass: self.start_mass,
+            batches: self.batches,
+            discharge: self.discharge.as_ref().map(|d| (d.depth, d.owed)),
+        }
+    }
+
+    /// Puts back a state from [`Inflow::state`] of the same inflow; refuses
+    /// one of another shape (a discharge state for a velocity inflow, a
+    /// template that is not whole points).
+    pub fn restore(&mut self, s: &InflowState) -> Result<(), String> {
+        if s.discharge.is_some() != self.discharge.is_some() {
+            return Err("inflow kind differs".into());
+        }
+        if !s.template.len().is_multiple_of(D + 2) || s.template.iter().any(|v| !v.is_finite()) {
+            return Err("inflow batch template is malformed".into());
+        }
+        self.template =
+            s.template.chunks_exact(D + 2).map(|c| (Vector::<D>::from_column_slice(&c[..D]), c[D], c[D + 1])).collect();
+        (self.travelled, self.mass_in, self.start_mass, self.batches) =
+            (s.travelled, s.mass_in, s.start_mass, s.batches);
+        if let (Some(d), Some((depth, owed))) = (&mut self.discharge, s.discharge) {
+            (d.depth, d.owed) = (depth, owed);
+        }
+        Ok(())
+    }
+}
+
 impl<const D: usize> Discharge<D> {
     /// Volume per unit width owed to the domain since the last batch (m²):
     /// the mass created plus `ρ × owed × width` is `ρ q t` exactly.

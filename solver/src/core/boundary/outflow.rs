@@ -69,6 +69,39 @@ pub struct Outflow<const D: usize> {
     pub active: bool,
 }
 
+/// What an outflow changes as a run goes on: its level and the filter
+/// behind it, and its counters. Saved in a checkpoint
+/// ([`crate::core::state`]); the rest is rebuilt from the scene.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OutflowState {
+    level: f64,
+    measured: f64,
+    latched: bool,
+    mass_out: f64,
+    removed: u64,
+    active: bool,
+}
+
+impl<const D: usize> Outflow<D> {
+    /// The state a checkpoint keeps.
+    pub fn state(&self) -> OutflowState {
+        OutflowState {
+            level: self.level,
+            measured: self.measured,
+            latched: self.latched,
+            mass_out: self.mass_out,
+            removed: self.removed,
+            active: self.active,
+        }
+    }
+
+    /// Puts back a state from [`Outflow::state`].
+    pub fn restore(&mut self, s: &OutflowState) {
+        (self.level, self.measured, self.latched) = (s.level, s.measured, s.latched);
+        (self.mass_out, self.removed, self.active) = (s.mass_out, s.removed, s.active);
+    }
+}
+
 impl<const D: usize> Outflow<D> {
     /// Collects the opening's boundary faces.
     pub fn new(spec: &OutflowInput, layer: &Layer<D>, mesh: &GridMesh<D>) -> Self {
