@@ -1,14 +1,16 @@
 //! `mpflow run`: one case, locally, with a progress bar, snapshots and a JSON report.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use mpflow_solver::{Observer, Progress, Report, SectionSample, Snapshot};
+use mpflow_solver::{Checkpointing, Observer, Progress, Report, SectionSample, Snapshot};
 
 use crate::vtk::VtkSeries;
 
@@ -33,6 +35,43 @@ pub struct RunArgs {
     /// Print nothing but errors.
     #[arg(long)]
     pub quiet: bool,
+    /// Save the run's state to this file every `--checkpoint-interval`
+    /// seconds and when Ctrl-C stops it (written to a temporary file, then
+    /// renamed: the file always holds a whole checkpoint).
+    #[arg(long, value_name = "FILE")]
+    pub checkpoint: Option<PathBuf>,
+    /// Wall seconds between two checkpoints (0: after every step).
+    #[arg(long, value_name = "SECONDS", default_value_t = 60.0, requires = "checkpoint")]
+    pub checkpoint_interval: f64,
+    /// Continue the run saved in this checkpoint (of the same case and
+    /// overrides) instead of starting at t = 0.
+    #[arg(long, value_name = "FILE")]
+    pub resume: Option<PathBuf>,
+}
+
+/// Writes `bytes` to `path` through a temporary file beside it and a rename,
+/// so that a crash mid-write leaves the previous checkpoint whole.
+fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
+}
+
+/// Raises `cancel` on Ctrl-C (SIGINT), from a thread of its own.
+fn cancel_on_ctrl_c(cancel: Arc<AtomicBool>) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_io().build().context("watching for Ctrl-C")?;
+    std::thread::spawn(move || {
+        if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+            cancel.store(true, Ordering::SeqCst);
+        }
+    });
+    Ok(())
 }
 
 /// Shows progress and writes snapshots as the run goes.
@@ -102,8 +141,41 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         vtk: args.out.as_deref().map(VtkSeries::new).transpose().context("creating the output folder")?,
         error: None,
     };
-    let cancel = AtomicBool::new(false);
-    let result = pool.install(|| mpflow_solver::run(&scene, &mut observer, &cancel));
+    let resume = match &args.resume {
+        Some(p) => Some(std::fs::read(p).with_context(|| format!("reading the checkpoint {}", p.display()))?),
+        None => None,
+    };
+    let cancel = Arc::new(AtomicBool::new(false));
+    let mut save_error = None;
+    let mut saved = 0usize;
+    let mut sink = |bytes: Vec<u8>| {
+        if let Some(path) = &args.checkpoint {
+            match write_atomically(path, &bytes) {
+                Ok(()) => saved += 1,
+                Err(e) => {
+                    save_error.get_or_insert(e);
+                }
+            }
+        }
+    };
+    let checkpointing = match &args.checkpoint {
+        Some(_) => {
+            anyhow::ensure!(
+                args.checkpoint_interval.is_finite() && args.checkpoint_interval >= 0.0,
+                "--checkpoint-interval must be a number of seconds, 0 or more"
+            );
+            cancel_on_ctrl_c(cancel.clone())?;
+            Some(Checkpointing { every: Duration::from_secs_f64(args.checkpoint_interval), sink: &mut sink })
+        }
+        None => None,
+    };
+    let result = pool.install(|| {
+        mpflow_solver::run_with_checkpoints(&scene, &mut observer, &cancel, resume.as_deref(), checkpointing)
+    });
+    if let Some(e) = save_error {
+        let path = args.checkpoint.as_deref().unwrap_or(Path::new("")).display();
+        return Err(e).with_context(|| format!("writing the checkpoint {path}"));
+    }
     if let Some(bar) = &observer.bar {
         bar.finish_and_clear();
     }
@@ -128,13 +200,22 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     if !args.quiet {
         print_summary(&report);
+        if let Some(r) = &report.resumed_from {
+            println!("  resumed from the checkpoint at step {}, t = {:.4} s", r.step, r.time);
+        }
     }
     match failure {
         None => Ok(()),
-        Some(e) => Err(anyhow::Error::new(e).context(match &args.report {
-            Some(p) => format!("the run stopped; what it measured is in {}", p.display()),
-            None => "the run stopped".to_string(),
-        })),
+        Some(e) => {
+            let mut what = match &args.report {
+                Some(p) => format!("the run stopped; what it measured is in {}", p.display()),
+                None => "the run stopped".to_string(),
+            };
+            if let (Some(p), true) = (&args.checkpoint, saved > 0) {
+                what += &format!("; continue it with --resume {}", p.display());
+            }
+            Err(anyhow::Error::new(e).context(what))
+        }
     }
 }
 

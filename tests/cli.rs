@@ -184,3 +184,71 @@ fn stl_solids_are_read_next_to_the_scene() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("solids[0].stl") && err.contains("readable"), "{err}");
 }
+
+/// The report without what depends on the wall clock or on the resume.
+fn comparable(mut r: serde_json::Value) -> serde_json::Value {
+    let o = r.as_object_mut().unwrap();
+    for k in ["wall_seconds", "particle_steps_per_second", "resumed_from", "failure"] {
+        o.remove(k);
+    }
+    r
+}
+
+/// `--checkpoint` saves the run as it goes and when Ctrl-C stops it;
+/// `--resume` continues it, and the report is the one an uninterrupted run
+/// writes (same thread count: bit for bit, JSON writes every float exactly).
+#[test]
+fn a_run_stopped_by_ctrl_c_resumes_from_its_checkpoint_to_the_same_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let (full, resumed, ck) =
+        (dir.path().join("full.json"), dir.path().join("resumed.json"), dir.path().join("run.ck"));
+    let args = ["run", &case("free-overfall"), "--quiet", "--threads", "1"];
+    let set = ["--set", "mesh.cell=0.03", "--set", "time.end=0.6"];
+    let status = mpflow().args(args).args(set).arg("--report").arg(&full).status().unwrap();
+    assert!(status.success());
+
+    let child = mpflow()
+        .args(args)
+        .args(set)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .args(["--checkpoint-interval", "0"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !ck.exists() {
+        assert!(t0.elapsed().as_secs() < 60, "no checkpoint written");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(kill.success());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the run was stopped by Ctrl-C: {err}");
+    assert!(err.contains("cancelled") && err.contains("--resume"), "{err}");
+    assert!(!dir.path().join("run.ck.tmp").exists(), "the temporary file was renamed");
+
+    let status = mpflow().args(args).args(set).arg("--resume").arg(&ck).arg("--report").arg(&resumed).status().unwrap();
+    assert!(status.success());
+    let read = |p: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let (a, b) = (read(&full), read(&resumed));
+    let from = &b["resumed_from"];
+    assert!(from["step"].as_u64().unwrap() > 0, "resumed from a later step: {from}");
+    assert!(from["step"].as_u64().unwrap() < a["steps"].as_u64().unwrap(), "stopped before the end: {from}");
+    assert_eq!(comparable(a), comparable(b));
+
+    // Another scene is refused with the reason.
+    let out = mpflow()
+        .args(args)
+        .args(["--set", "mesh.cell=0.03", "--set", "time.end=0.5"])
+        .arg("--resume")
+        .arg(&ck)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("another scene"));
+}
