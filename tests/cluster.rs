@@ -30,11 +30,17 @@ struct Node {
 
 impl Node {
     fn spawn(id: &str, db: &str, dir: &Path) -> Node {
+        Node::spawn_with(id, db, dir, &[])
+    }
+
+    /// A server with more flags.
+    fn spawn_with(id: &str, db: &str, dir: &Path, extra: &[&str]) -> Node {
         let addr = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
         let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join(format!("{id}.log"))).unwrap();
         let child = std::process::Command::new(env!("CARGO_BIN_EXE_mpflow"))
             .args(["serve", "--listen", &addr.to_string(), "--threads", "1", "--lease-seconds", "2"])
             .args(["--server-id", id, "--db", db, "--progress-interval-ms", "100"])
+            .args(extra)
             .arg("--data-dir")
             .arg(dir.join(format!("data-{id}")))
             .env("MPFLOW_LOG", "info")
@@ -356,5 +362,70 @@ async fn two_servers_share_one_sqlite_file() {
     let two = all.jobs.iter().filter(|j| j.server_id == "two").count();
     assert_eq!(one + two, 40);
     eprintln!("40 jobs on two servers sharing one SQLite file: {one} ran on one, {two} on two");
+    store.close().await;
+}
+
+/// The report JSON without what depends on the wall clock or on the resume.
+fn comparable(json: &str) -> serde_json::Value {
+    let mut r: serde_json::Value = serde_json::from_str(json).unwrap();
+    for k in ["wall_seconds", "particle_steps_per_second", "resumed_from"] {
+        r.as_object_mut().unwrap().remove(k);
+    }
+    r
+}
+
+/// A job checkpointed as it runs, whose server is SIGKILLed after 60 % of
+/// its run, resumes from its last checkpoint on another server (not from
+/// t = 0) and ends with the report of a job that ran uninterrupted: at the
+/// same thread count, every number equal to the bit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_servers_job_resumes_from_its_checkpoint_elsewhere() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("shared.db");
+    let db_arg = db.to_str().unwrap().to_string();
+    let every = ["--checkpoint-interval", "0.2"];
+    let case = || preset("free-overfall", &["mesh.cell=0.03", "time.end=4"]);
+    let store = Store::open(&Database::Sqlite(db.clone())).await.unwrap();
+
+    let mut a = Node::spawn_with("a", &db_arg, dir.path(), &every);
+    let mut ca = a.client().await;
+    let id = ca.submit_case(submit(case())).await.unwrap().into_inner().id;
+    let job_id: i64 = id.parse().unwrap();
+    wait_running(&mut ca, &id).await;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let j = get(&mut ca, &id).await;
+        let p = j.progress.unwrap_or_default();
+        if p.end_time > 0.0 && p.time >= 0.6 * p.end_time && store.checkpoint(job_id).await.unwrap().is_some() {
+            break;
+        }
+        assert!(!is_final(state(&j)) && Instant::now() < deadline, "job {id} ended before the kill: {j:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    a.kill();
+    let saved = store.checkpoint(job_id).await.unwrap().expect("a checkpoint survives the server");
+
+    let mut b = Node::spawn_with("b", &db_arg, dir.path(), &every);
+    let mut cb = b.client().await;
+    let j = wait_final(&mut cb, &id, Duration::from_secs(90)).await;
+    assert_eq!(state(&j), JobState::Succeeded, "{}", j.error);
+    assert_eq!((j.attempts, j.server_id.as_str()), (2, "b"));
+    let resumed = cb.get_result(pb::GetResultRequest { id: id.clone() }).await.unwrap().into_inner().report_json;
+    let report: serde_json::Value = serde_json::from_str(&resumed).unwrap();
+    let (step, time) = (report["resumed_from"]["step"].as_u64(), report["resumed_from"]["time"].as_f64());
+    let (step, time) = (step.expect("resumed, not restarted"), time.unwrap());
+    assert!(time >= 0.4 * 4.0 && step > 0, "resumed from the late checkpoint: step {step}, t = {time}");
+    assert_eq!(store.checkpoint(job_id).await.unwrap(), None, "the checkpoint goes with the job's end");
+
+    let reference = cb.submit_case(submit(case())).await.unwrap().into_inner().id;
+    let r = wait_final(&mut cb, &reference, Duration::from_secs(90)).await;
+    assert_eq!(state(&r), JobState::Succeeded, "{}", r.error);
+    let plain = cb.get_result(pb::GetResultRequest { id: reference }).await.unwrap().into_inner().report_json;
+    assert!(serde_json::from_str::<serde_json::Value>(&plain).unwrap().get("resumed_from").is_none());
+    assert_eq!(comparable(&resumed), comparable(&plain), "the resumed job ends as an uninterrupted one");
+    eprintln!(
+        "resumed on b from step {step} (t = {time:.3} s of 4 s), checkpoint {} bytes: report bit-identical",
+        saved.len()
+    );
     store.close().await;
 }

@@ -64,12 +64,24 @@ pub struct ServeArgs {
     /// and its jobs are re-queued when their leases expire.
     #[arg(long, env = "MPFLOW_SERVER_ID")]
     pub server_id: Option<String>,
+    /// Wall seconds between two checkpoints of a running job, saved to the
+    /// database; a job whose server died resumes from its last one (0: off).
+    #[arg(long, env = "MPFLOW_CHECKPOINT_INTERVAL", default_value_t = 30.0, value_parser = checkpoint_seconds)]
+    pub checkpoint_interval: f64,
     /// PEM certificate chain: serve gRPC over TLS (with --tls-key).
     #[arg(long, env = "MPFLOW_TLS_CERT", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
     /// PEM private key of --tls-cert.
     #[arg(long, env = "MPFLOW_TLS_KEY", requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
+}
+
+/// `--checkpoint-interval`: 0 (off) to 86400 s.
+fn checkpoint_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.0..=86400.0).contains(&v) => Ok(v),
+        _ => Err(format!("expected seconds between 0 (off) and 86400, got `{s}`")),
+    }
 }
 
 /// `--lease-seconds`: 1 to 86400 s.
@@ -139,6 +151,8 @@ pub struct Config {
     pub planning_wait: Duration,
     /// TLS certificate and key, when serving over TLS.
     pub tls: Option<TlsFiles>,
+    /// Wall time between two checkpoints of a running job (None: none are saved).
+    pub checkpoint_interval: Option<Duration>,
 }
 
 impl Config {
@@ -164,6 +178,7 @@ impl Config {
             planners: 2,
             planning_wait: Duration::from_secs(2),
             tls: None,
+            checkpoint_interval: Some(Duration::from_secs(30)),
         }
     }
 
@@ -193,6 +208,7 @@ impl From<ServeArgs> for Config {
         c.progress_interval = Duration::from_millis(a.progress_interval_ms);
         c.lease = Duration::from_secs_f64(a.lease_seconds);
         c.server_id = a.server_id.filter(|s| !s.trim().is_empty());
+        c.checkpoint_interval = (a.checkpoint_interval > 0.0).then(|| Duration::from_secs_f64(a.checkpoint_interval));
         c.tls = a.tls_cert.zip(a.tls_key).map(|(cert, key)| TlsFiles { cert, key });
         c
     }

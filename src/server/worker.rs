@@ -25,6 +25,14 @@
 //! cancel came from a shutdown (the job goes back to the queue) or from a
 //! lost lease (another server runs the job now: nothing is stored).
 //!
+//! **Checkpoints.** Every `--checkpoint-interval` seconds the run hands out
+//! its state ([`mpflow_solver::run::checkpoint`]); a task stores the latest
+//! in the job's row of `job_checkpoints` while this server holds the lease.
+//! A job claimed with a checkpoint (its last server died, or a shutdown
+//! stopped it) resumes from it instead of t = 0; one that does not read or
+//! does not fit the scene is logged and the run starts at t = 0. The
+//! database drops the checkpoint when the job ends.
+//!
 //! While a job runs, [`super::relay::publish`] copies its progress and
 //! profiles to the store for watchers on other servers, and the heartbeat
 //! ([`super::lease`]) keeps its lease.
@@ -33,8 +41,8 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use mpflow_solver::{Observer, Progress, Report, Scene, SectionSample, SolverError};
-use tracing::{error, info, warn, Instrument};
+use mpflow_solver::{Checkpointing, Observer, Progress, Report, RunError, Scene, SectionSample, SolverError};
+use tracing::{debug, error, info, warn, Instrument};
 
 use super::live::LiveJob;
 use super::store::{JobRecord, State};
@@ -103,16 +111,53 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
     }
     let (stop_publisher, stopped) = tokio::sync::oneshot::channel();
     let publisher = tokio::spawn(relay::publish(ctx.clone(), live.clone(), stopped));
+    // The last checkpoint of an earlier run of this job (its server died), if any.
+    let resume = match ctx.store.checkpoint(job.id).await {
+        Ok(c) => c,
+        Err(e) => {
+            warn!("reading the job's checkpoint: {e}; starting at t = 0");
+            None
+        }
+    };
+    let (checkpoints, saved) = tokio::sync::watch::channel(None);
+    let saver = tokio::spawn(save_checkpoints(ctx.clone(), job.id, saved).in_current_span());
     let outcome = match Scene::from_toml_str(&job.scene_toml) {
         Err(e) => Outcome::Solver(e.into()),
         Ok(scene) => {
             let pool = ctx.pool.clone();
             let observer_live = live.clone();
             let interval = ctx.config.progress_interval;
+            let every = ctx.config.checkpoint_interval;
+            let span = tracing::Span::current();
             let task = tokio::task::spawn_blocking(move || {
+                let _span = span.enter();
                 let mut observer = JobObserver { live: observer_live, interval, last: None };
                 let cancel = observer.live.cancel.clone();
-                match pool.install(|| mpflow_solver::run(&scene, &mut observer, &cancel)) {
+                let resume = resume.filter(|bytes| match mpflow_solver::run::inspect(&scene, bytes) {
+                    Ok(at) => {
+                        info!(step = at.step, time = at.time, points = at.points, "resuming from the checkpoint");
+                        true
+                    }
+                    Err(e) => {
+                        warn!("the job's checkpoint cannot be resumed ({e}); starting at t = 0");
+                        false
+                    }
+                });
+                let mut run = |resume: Option<&[u8]>| {
+                    let mut sink = |bytes: Vec<u8>| {
+                        checkpoints.send_replace(Some(Arc::new(bytes)));
+                    };
+                    let checkpointing = every.map(|every| Checkpointing { every, sink: &mut sink });
+                    pool.install(|| {
+                        mpflow_solver::run_with_checkpoints(&scene, &mut observer, &cancel, resume, checkpointing)
+                    })
+                };
+                let mut result = run(resume.as_deref());
+                if let Err(RunError { error: SolverError::Checkpoint(e), report: None }) = &result {
+                    warn!("the job's checkpoint does not fit its scene ({e}); starting at t = 0");
+                    result = run(None);
+                }
+                match result {
                     Ok(report) => match serde_json::to_string(&report) {
                         Ok(json) => Outcome::Done { report: Box::new(report), json },
                         Err(e) => Outcome::Storage(format!("writing the report: {e}")),
@@ -126,6 +171,9 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
             }
         }
     };
+    // The last checkpoint (one is taken when a shutdown stops the run) is
+    // stored before the job is re-queued or ended.
+    let _ = saver.await;
     // Profiles reach the store before the final state, so a watcher elsewhere gets them all.
     let _ = stop_publisher.send(());
     let _ = publisher.await;
@@ -179,6 +227,22 @@ async fn finish(ctx: &Shared, job: &JobRecord, live: &LiveJob, outcome: Outcome)
         Ok(Some(_)) => {}
         Ok(None) => warn!("job was no longer RUNNING under this server when its outcome was stored"),
         Err(e) => error!("storing the outcome: {e}"),
+    }
+}
+
+/// Stores the checkpoints a run hands out, the latest whenever the store is
+/// free (a slow database skips some, never holds the solver up), until the
+/// run ends and drops its sender. Only while this server holds the job's
+/// lease: a server that lost it writes nothing.
+async fn save_checkpoints(ctx: Arc<Shared>, id: i64, mut saved: tokio::sync::watch::Receiver<Option<Arc<Vec<u8>>>>) {
+    while saved.changed().await.is_ok() {
+        let Some(bytes) = saved.borrow_and_update().clone() else { continue };
+        let t = Instant::now();
+        match ctx.store.save_checkpoint(id, &ctx.server_id, &bytes).await {
+            Ok(true) => debug!(bytes = bytes.len(), ms = t.elapsed().as_millis() as u64, "checkpoint saved"),
+            Ok(false) => debug!("checkpoint not saved: this server no longer runs the job"),
+            Err(e) => warn!("saving a checkpoint: {e}"),
+        }
     }
 }
 

@@ -495,6 +495,24 @@ impl Store {
         each!(self, b => b.publish_progress(id, owner, p.encode_to_vec()).await)
     }
 
+    /// Keeps `data` as the latest checkpoint of job `id`, replacing the one
+    /// before, if `owner` still runs it; false (nothing written) otherwise, so
+    /// a server that lost its lease never overwrites the new run's checkpoint.
+    /// A job's checkpoint is dropped by the database when the job ends.
+    pub async fn save_checkpoint(&self, id: i64, owner: &str, data: &[u8]) -> Result<bool, StoreError> {
+        each!(self, b => b.save_checkpoint(id, owner, data).await)
+    }
+
+    /// The latest checkpoint of job `id`, if it has one.
+    pub async fn checkpoint(&self, id: i64) -> Result<Option<Vec<u8>>, StoreError> {
+        each!(self, b => b.checkpoint(id).await)
+    }
+
+    /// Drops the checkpoint of job `id` (one that cannot be resumed).
+    pub async fn delete_checkpoint(&self, id: i64) -> Result<(), StoreError> {
+        each!(self, b => b.delete_checkpoint(id).await)
+    }
+
     /// Appends section profile number `seq` (from 0) of the current run.
     pub async fn add_profile(&self, id: i64, seq: i64, p: &pb::SectionProfile) -> Result<(), StoreError> {
         each!(self, b => b.add_profile(id, seq, p.encode_to_vec()).await)
@@ -716,6 +734,38 @@ pub(crate) mod tests {
         s.close().await;
     }
 
+    async fn checkpoints_belong_to_the_lease_holder_and_end_with_the_job(s: Store) {
+        let j = created(s.insert(&job("j", 0, None), 10).await.unwrap());
+        // Not running: nothing is kept.
+        assert!(!s.save_checkpoint(j.id, "A", b"early").await.unwrap());
+        assert_eq!(s.checkpoint(j.id).await.unwrap(), None);
+        s.claim("A", Duration::from_millis(1)).await.unwrap().unwrap();
+        assert!(s.save_checkpoint(j.id, "A", b"one").await.unwrap());
+        assert!(s.save_checkpoint(j.id, "A", b"two").await.unwrap());
+        assert!(!s.save_checkpoint(j.id, "B", b"not B's").await.unwrap());
+        assert_eq!(s.checkpoint(j.id).await.unwrap().as_deref(), Some(&b"two"[..]), "the latest, one per job");
+        // A dies; its job goes back to the queue with the checkpoint, and A can no longer write it.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        assert_eq!(s.reap(3).await.unwrap(), Recovered { requeued: 1, failed: 0 });
+        assert!(!s.save_checkpoint(j.id, "A", b"stale").await.unwrap());
+        assert_eq!(s.checkpoint(j.id).await.unwrap().as_deref(), Some(&b"two"[..]));
+        let c = s.claim("B", LEASE).await.unwrap().unwrap();
+        assert_eq!((c.id, c.attempts), (j.id, 2));
+        assert!(s.save_checkpoint(j.id, "B", b"three").await.unwrap());
+        // The job ends: its checkpoint goes; the job row and its result stay.
+        s.finish(j.id, "B", State::Succeeded, None, Some("{}")).await.unwrap().unwrap();
+        assert_eq!(s.checkpoint(j.id).await.unwrap(), None);
+        assert_eq!(s.report(j.id).await.unwrap(), Some(StoredReport::Json("{}".into())));
+        // One that cannot be resumed is dropped on request.
+        let k = created(s.insert(&job("k", 0, None), 10).await.unwrap());
+        s.claim("B", LEASE).await.unwrap().unwrap();
+        assert!(s.save_checkpoint(k.id, "B", b"bad").await.unwrap());
+        s.delete_checkpoint(k.id).await.unwrap();
+        assert_eq!(s.checkpoint(k.id).await.unwrap(), None);
+        assert_eq!(s.get(k.id).await.unwrap().unwrap().state, State::Running);
+        s.close().await;
+    }
+
     macro_rules! on_both {
         ($($name:ident),* $(,)?) => {
             mod sqlite_backend {
@@ -742,6 +792,7 @@ pub(crate) mod tests {
         claim_finish_cancel_requeue_and_results,
         expired_leases_move_to_another_server,
         concurrent_claims_take_each_job_once,
+        checkpoints_belong_to_the_lease_holder_and_end_with_the_job,
     );
 
     #[test]

@@ -247,6 +247,34 @@ impl Postgres {
         Ok(())
     }
 
+    pub(super) async fn save_checkpoint(&self, id: i64, owner: &str, data: &[u8]) -> Result<bool, StoreError> {
+        let done = sqlx::query(
+            "INSERT INTO job_checkpoints (job_id, data, saved_ms)
+             SELECT $1, $3, mpflow_now_ms() WHERE EXISTS
+                 (SELECT 1 FROM jobs WHERE id = $1 AND owner = $2 AND state = 'RUNNING')
+             ON CONFLICT (job_id) DO UPDATE SET data = EXCLUDED.data, saved_ms = EXCLUDED.saved_ms",
+        )
+        .bind(id)
+        .bind(owner)
+        .bind(data)
+        .execute(&self.pool)
+        .await?;
+        Ok(done.rows_affected() > 0)
+    }
+
+    pub(super) async fn checkpoint(&self, id: i64) -> Result<Option<Vec<u8>>, StoreError> {
+        let row: Option<(Vec<u8>,)> = sqlx::query_as("SELECT data FROM job_checkpoints WHERE job_id = $1")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(|(d,)| d))
+    }
+
+    pub(super) async fn delete_checkpoint(&self, id: i64) -> Result<(), StoreError> {
+        sqlx::query("DELETE FROM job_checkpoints WHERE job_id = $1").bind(id).execute(&self.pool).await?;
+        Ok(())
+    }
+
     pub(super) async fn add_profile(&self, id: i64, seq: i64, profile: Vec<u8>) -> Result<(), StoreError> {
         sqlx::query("INSERT INTO job_profiles (job_id, seq, profile) VALUES ($1, $2, $3) ON CONFLICT DO NOTHING")
             .bind(id)
