@@ -11,7 +11,7 @@ pub struct Metric {
     /// Metric name.
     pub name: String,
     /// Measured value (NaN, written as JSON null, when it could not be measured).
-    #[serde(deserialize_with = "nan_if_null")]
+    #[serde(serialize_with = "finite_or_none", deserialize_with = "nan_if_null")]
     pub value: f64,
     /// Reference value, when one is defined.
     pub reference: Option<f64>,
@@ -36,11 +36,28 @@ pub struct Metric {
 }
 
 /// Reads a number that JSON stores as null when it was NaN.
+/// A number written as an optional one, none where not finite (as JSON
+/// writes NaN anyway), so that every serde format reads it back.
+fn finite_or_none<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    serde::Serialize::serialize(&x.is_finite().then_some(*x), s)
+}
+
 fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
-/// JSON has no NaN or infinity (serde_json writes null): read those back as NaN.
+/// Drifts written as optional numbers, none where not finite: JSON has no
+/// NaN or infinity, and a binary checkpoint reads back what was written.
+fn drifts_as_options<S: serde::Serializer>(v: &[(String, f64)], s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeSeq;
+    let mut seq = s.serialize_seq(Some(v.len()))?;
+    for (k, x) in v {
+        seq.serialize_element(&(k, x.is_finite().then_some(*x)))?;
+    }
+    seq.end()
+}
+
+/// Reads back [`drifts_as_options`]: none as NaN.
 fn drifts_nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<(String, f64)>, D::Error> {
     let v = Vec::<(String, Option<f64>)>::deserialize(d)?;
     Ok(v.into_iter().map(|(k, x)| (k, x.unwrap_or(f64::NAN))).collect())
@@ -233,7 +250,7 @@ pub struct SteadyReport {
     /// For each windowed metric judged: the change of its mean from the
     /// window before, over its scale (null in JSON when there was no
     /// window to compare with).
-    #[serde(deserialize_with = "drifts_nan_if_null")]
+    #[serde(serialize_with = "drifts_as_options", deserialize_with = "drifts_nan_if_null")]
     pub drifts: Vec<(String, f64)>,
 }
 
