@@ -182,6 +182,9 @@ async fn submit_watch_and_fetch_the_result() {
     assert!(r.mass.unwrap().balance_error < 1e-9);
     let report: serde_json::Value = serde_json::from_str(&r.report_json).unwrap();
     assert_eq!(report["case"], "free-overfall");
+    // Wall time on a shared machine is not asserted; the planned particle-steps
+    // are (solver/tests/plan.rs).
+    println!("estimated {:.2} s, ran {:.2} s", plan.estimated_seconds, r.wall_seconds);
 
     // A late watcher gets the final state at once and the stream ends.
     let late = watch_all(&mut c, &job.id).await;

@@ -116,12 +116,15 @@ pub struct Shared {
     shutdown: shutdown::Trigger,
     /// Threads the solver runs on.
     pub pool: Arc<rayon::ThreadPool>,
-    throughput: Mutex<f64>,
+    /// Particle-steps per second, 2D and 3D: measured at start, then
+    /// following the runs that finish here.
+    throughput: Mutex<[f64; 2]>,
 }
 
 impl Shared {
     /// The state of a server `server_id` on `store`, with no job live yet.
     pub fn new(config: Config, store: store::Store, server_id: String, pool: Arc<rayon::ThreadPool>) -> Shared {
+        let rates = calibrate(&pool);
         Shared {
             store,
             hub: live::Hub::default(),
@@ -130,7 +133,7 @@ impl Shared {
             planning: Arc::new(Semaphore::new(config.planners.max(1))),
             shutdown: shutdown::Trigger::default(),
             pool,
-            throughput: Mutex::new(2.0e6),
+            throughput: Mutex::new(rates),
             config,
         }
     }
@@ -152,17 +155,44 @@ impl Shared {
         }
     }
 
-    /// Particle-steps per second of recent runs (for run-time estimates).
-    pub fn throughput(&self) -> f64 {
-        *self.throughput.lock().unwrap_or_else(|p| p.into_inner())
+    /// Particle-steps per second of recent runs of this dimension (for
+    /// run-time estimates).
+    pub fn throughput(&self, dimension: usize) -> f64 {
+        self.throughput.lock().unwrap_or_else(|p| p.into_inner())[usize::from(dimension == 3)]
     }
-    /// Folds a finished run's throughput into the estimate.
-    pub fn record_throughput(&self, rate: f64) {
+    /// Folds a finished run's throughput into the estimate of its dimension.
+    pub fn record_throughput(&self, dimension: usize, rate: f64) {
         if rate.is_finite() && rate > 0.0 {
             let mut t = self.throughput.lock().unwrap_or_else(|p| p.into_inner());
+            let t = &mut t[usize::from(dimension == 3)];
             *t = 0.7 * *t + 0.3 * rate;
         }
     }
+}
+
+/// Throughput of this machine on the solver's threads, 2D and 3D, from a
+/// short run of a water column in each (about 0.1 s in all): the first
+/// estimates a server gives are then this machine's, not a guess.
+fn calibrate(pool: &rayon::ThreadPool) -> [f64; 2] {
+    const FALLBACK: f64 = 2.0e6;
+    let measure = |dimension: usize, cell: &str, end: &str| {
+        let Some(text) = crate::case::preset("hydrostatic-column") else { return FALLBACK };
+        let overrides = [format!("dimension={dimension}"), format!("mesh.cell={cell}"), format!("time.end={end}")];
+        let scene = match mpflow_solver::Scene::from_toml_str(text).and_then(|s| s.with_overrides(&overrides)) {
+            Ok(s) => s,
+            Err(_) => return FALLBACK,
+        };
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        match pool.install(|| mpflow_solver::run(&scene, &mut mpflow_solver::Silent, &stop)) {
+            Ok(r) if r.particle_steps_per_second > 0.0 => r.particle_steps_per_second,
+            _ => FALLBACK,
+        }
+    };
+    // The first run of a process pays for warming its threads and pages.
+    let _ = measure(2, "0.02", "0.01");
+    let rates = [measure(2, "0.01", "0.03"), measure(3, "0.02", "0.02")];
+    info!(rate_2d = rates[0], rate_3d = rates[1], "throughput measured for run-time estimates");
+    rates
 }
 
 /// A new server id: this host's name, the process id and a random part.

@@ -133,7 +133,7 @@ impl Simulations {
         req: Request<pb::ValidateCaseRequest>,
     ) -> Result<Response<pb::CasePlan>, Status> {
         let r = self.resolve(req.get_ref().case.as_ref()).await?;
-        let rate = self.ctx.throughput();
+        let rate = self.ctx.throughput(r.plan.dimension);
         Ok(Response::new(convert::plan(&r.scene.name, r.scene_toml, r.scene.time.end, &r.plan, rate)))
     }
 

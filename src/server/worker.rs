@@ -207,7 +207,7 @@ async fn finish(ctx: &Shared, job: &JobRecord, live: &LiveJob, outcome: Outcome)
                 mps = report.particle_steps_per_second / 1e6,
                 "succeeded"
             );
-            ctx.record_throughput(report.particle_steps_per_second);
+            ctx.record_throughput(report.dimension, report.particle_steps_per_second);
             ctx.store.finish(job.id, me, State::Succeeded, None, Some(&json)).await
         }
         Outcome::Solver(SolverError::Cancelled { step, time }, _) if !live.user_cancel.load(Ordering::SeqCst) => {
