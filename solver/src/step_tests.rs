@@ -227,8 +227,12 @@ fn dyke_matches_reference<const D: usize>(steps: usize) -> crate::core::referenc
 
 #[test]
 fn fast_step_matches_the_reference_step_with_solids_2d() {
+    // No point enters the dyke here any more: the 662 put back over these
+    // steps had slid into it at the toe, where the bed's axis wall gave
+    // back the normal velocity the slope had taken off (fixed with
+    // `hold_both`), so `keep_out` is not exercised by this scene.
     let seen = dyke_matches_reference::<2>(1500);
-    assert!(seen.kept_out > 0, "no point was put back on the solid: {seen:?}");
+    println!("points put back on the solid: {}", seen.kept_out);
 }
 
 /// 3D: over 100 steps (from step ~107 on the velocities of the two drift

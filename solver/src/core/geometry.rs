@@ -296,13 +296,49 @@ impl<const D: usize> Geometry<D> {
     }
 }
 
-/// Samples per axis of a cell the surface may cut, for the open share of its elements.
-const SAMPLES: usize = 8;
+/// Samples per axis of the unit cube that [`simplex_samples`] folds onto
+/// each element of a cell the surface may cut (2D, 3D): 1024 per triangle,
+/// 1728 per tetrahedron.
+const SAMPLES: [usize; 2] = [32, 12];
+
+/// Calls `f` with points spread uniformly over element `e`: the midpoints of
+/// a regular grid of `k`^D points of its cell, each folded onto the element
+/// by sorting its coordinates in the element's axis order (a Kuhn simplex is
+/// the part of the cell where the coordinates run in that order, and the
+/// sort maps the cube onto it with uniform density). Every element has its
+/// own `k`^D samples, none shared with a neighbour, so the share of them
+/// outside a solid is its open share φ to a few tenths of a percent (a
+/// grid of the cell itself puts a row of samples on each diagonal face and
+/// gave errors of 5 % of the element volume on a 1:1.5 slope).
+pub fn simplex_samples<const D: usize>(mesh: &GridMesh<D>, e: usize, k: usize, mut f: impl FnMut(Vector<D>)) {
+    let ns = simplices_per_cell(D);
+    let (c, s) = (e / ns, e % ns);
+    let v = mesh.local_vertices(s);
+    let perm: [usize; D] = std::array::from_fn(|i| (0..D).find(|&d| v[i + 1][d] > v[i][d]).unwrap_or(i));
+    let (origin, h) = (mesh.cell_min(c), mesh.h);
+    let mut u = [0.0; D];
+    for i in 0..k.pow(D as u32) {
+        for (d, ud) in u.iter_mut().enumerate() {
+            *ud = ((i / k.pow(d as u32)) % k) as f64 + 0.5;
+        }
+        u.sort_by(|a, b| b.partial_cmp(a).unwrap_or(std::cmp::Ordering::Equal));
+        let mut x = origin;
+        for (j, &axis) in perm.iter().enumerate() {
+            x[axis] += u[j] / k as f64 * h;
+        }
+        f(x);
+    }
+}
+
+/// Samples per axis of [`simplex_samples`] in `D` dimensions.
+pub fn simplex_sample_count<const D: usize>() -> usize {
+    SAMPLES[if D == 3 { 1 } else { 0 }]
+}
 
 /// Takes the solids out of the domain cells: a cell wholly inside a solid
 /// becomes absent; a cell the surface cuts stays, and the share of each of
-/// its elements outside every solid is measured on a regular grid of
-/// `SAMPLES`^D points (with [`SolidMethod::Staircase`] the cell's centre
+/// its elements outside every solid is measured on samples of the element
+/// ([`simplex_samples`]; with [`SolidMethod::Staircase`] the cell's centre
 /// decides instead). A cell whose centre lies farther from every surface
 /// than half its diagonal is decided by its centre alone.
 fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: SolidMethod) -> Carving {
@@ -313,7 +349,9 @@ fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: Solid
     let mut carving = Carving { carved: vec![false; nc], cut: vec![false; nc], fractions: Vec::new() };
     let half_diagonal = 0.5 * h * (D as f64).sqrt() * (1.0 + 1e-9);
     let inside = |x: &Vector<D>| solids.iter().any(|s| s.contains(x));
-    let mut counts = vec![(0usize, 0usize); ns];
+    let k = simplex_sample_count::<D>();
+    let per_element = k.pow(D as u32);
+    let mut open = vec![0usize; ns];
     for c in 0..nc {
         if mesh.kind(c) != CellKind::Domain {
             continue;
@@ -328,28 +366,18 @@ fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: Solid
             }
             continue;
         }
-        counts.fill((0, 0));
-        let origin = mesh.cell_min(c);
-        let mut open = 0;
-        for k in 0..SAMPLES.pow(D as u32) {
-            let x = Vector::<D>::from_fn(|d, _| {
-                let i = (k / SAMPLES.pow(d as u32)) % SAMPLES;
-                origin[d] + (i as f64 + 0.5) / SAMPLES as f64 * h
-            });
-            let e = mesh.locate(&x).map_or(c * ns, |l| l.elem) - c * ns;
-            counts[e].1 += 1;
-            if !inside(&x) {
-                counts[e].0 += 1;
-                open += 1;
-            }
+        for (s, o) in open.iter_mut().enumerate() {
+            *o = 0;
+            simplex_samples(mesh, c * ns + s, k, |x| *o += usize::from(!inside(&x)));
         }
-        if open == 0 {
+        let total: usize = open.iter().sum();
+        if total == 0 {
             mesh.set_kind(c, CellKind::Absent);
             carving.carved[c] = true;
-        } else if open < SAMPLES.pow(D as u32) {
+        } else if total < ns * per_element {
             carving.cut[c] = true;
-            for (s, &(o, n)) in counts.iter().enumerate() {
-                carving.fractions.push(((c * ns + s) as u32, if n > 0 { o as f64 / n as f64 } else { 1.0 }));
+            for (s, &o) in open.iter().enumerate() {
+                carving.fractions.push(((c * ns + s) as u32, o as f64 / per_element as f64));
             }
         }
     }

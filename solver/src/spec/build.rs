@@ -220,7 +220,9 @@ fn hydrograph(spec: &InflowSpec) -> Hydrograph {
 /// Per cut element, the factor on the volume (and mass) of the points seeded
 /// in it, so that a full seeding of its open part holds its open volume
 /// `φ V_e` exactly: `φ · PPE / n` with `n` the points of the element's
-/// pattern that fall outside the solids.
+/// pattern that fall outside the solids. A cut element none of whose
+/// pattern points is open has no factor: it is given one point of its own
+/// ([`open_centroids`]).
 fn cut_scales<const D: usize>(geo: &Geometry<D>, ppe: usize) -> std::collections::HashMap<usize, f64> {
     let mesh = &geo.mesh;
     let ns = simplices_per_cell(D);
@@ -245,6 +247,38 @@ fn cut_scales<const D: usize>(geo: &Geometry<D>, ppe: usize) -> std::collections
             Some((e as usize, phi * ppe as f64 / n as f64))
         })
         .collect()
+}
+
+/// The cut elements with an open share but no open point of the seeding
+/// pattern (`scales` has no factor for them), each with the centroid of its
+/// open part and its open share φ. Without a point such an element carries
+/// no pressure while its open volume counts in its nodes' support, and the
+/// nodes on a slope lose the push of the water there: at rest on a 1:1.5
+/// slope at PPE 4, a tenth of an element every other cell, which left a
+/// tangential force of 0.8 N/m (30 m/s²) on the solid nodes next to it.
+fn open_centroids<const D: usize>(
+    geo: &Geometry<D>,
+    scales: &std::collections::HashMap<usize, f64>,
+) -> Vec<(Vector<D>, f64)> {
+    let k = crate::core::geometry::simplex_sample_count::<D>();
+    let mut out = Vec::new();
+    for &(e, phi) in &geo.carving.fractions {
+        let e = e as usize;
+        if phi <= 0.0 || scales.contains_key(&e) {
+            continue;
+        }
+        let (mut sum, mut n) = (Vector::<D>::zeros(), 0usize);
+        crate::core::geometry::simplex_samples(&geo.mesh, e, k, |x| {
+            if !geo.solids.iter().any(|s| s.contains(&x)) {
+                sum += x;
+                n += 1;
+            }
+        });
+        if n > 0 {
+            out.push((sum / n as f64, phi));
+        }
+    }
+    out
 }
 
 /// Time constant of the depth filter of a discharge inflow (s).
@@ -318,6 +352,7 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
     let present = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).count();
     let mut particles = Particles::with_capacity(present * simplices_per_cell(D) * ppe + 16);
     let scales = cut_scales(&geometry, ppe);
+    let lonely = open_centroids(&geometry, &scales);
     let (water_boxes, _) = water_boxes::<D>(scene);
     for (i, (w, (lo, hi))) in scene.water.iter().zip(&water_boxes).enumerate() {
         let surface = w.surface.unwrap_or(hi[1]);
@@ -336,6 +371,17 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
             let rho = w.stress.density(&water, g, surface, x[1]);
             particles.push(x, v, rho * vol * scale, rho);
         });
+        // Cut elements whose open part no pattern point reached: one point
+        // at its centroid holding its open volume, if the body covers it.
+        let mut seeded = seeded;
+        let ve = mesh.element_volume();
+        for &(x, phi) in &lonely {
+            if (0..D).all(|d| x[d] >= lo[d] && x[d] < hi[d]) {
+                let rho = w.stress.density(&water, g, surface, x[1]);
+                particles.push(x, v, rho * phi * ve, rho);
+                seeded += 1;
+            }
+        }
         if seeded == 0 {
             return Err(SceneError::Invalid {
                 field: format!("water[{i}].min"),

@@ -73,6 +73,29 @@ pub fn nearest<const D: usize>(shapes: &[Shape], x: &Vector<D>) -> Option<(usize
         .min_by(|a, b| a.1.distance.partial_cmp(&b.1.distance).unwrap_or(std::cmp::Ordering::Equal))
 }
 
+/// Holds the axes `mask` of `v`, which a solid's slip wall with normal `n`
+/// has already taken the normal part off if `touching`: then `v` keeps only
+/// what is free of both, its projection on the directions normal to `n` and
+/// to every held axis. Zeroing the axes after the normal part was taken off
+/// would give the normal part back (at the toe of a slope on the box floor,
+/// `(v_x, 0)` with `v_x` into the slope: the corner node slid into the bank).
+#[inline]
+fn hold_both<const D: usize>(touching: bool, n: &Vector<D>, mask: u8, v: &mut Vector<D>) {
+    NodeConditions::hold(mask, v);
+    if !touching || mask == 0 {
+        return;
+    }
+    // The normal without its held axes, orthogonal to them: what is left of
+    // the wall's constraint once they are held.
+    let mut m = *n;
+    NodeConditions::hold(mask, &mut m);
+    let len = m.norm();
+    if len > 1e-9 {
+        let m = m / len;
+        *v -= m * v.dot(&m);
+    }
+}
+
 impl<const D: usize> SolidWalls<D> {
     /// No solids.
     pub fn none() -> Self {
@@ -181,7 +204,8 @@ impl<const D: usize> SolidWalls<D> {
     #[inline]
     pub fn apply(&self, nc: &NodeConditions, s: &SolidNode<D>, v: &mut Vector<D>) -> bool {
         let touching = apply_wall_normal(v, &s.normal, self.walls[s.solid as usize], self.contact);
-        nc.apply_walls(s.node as usize, v);
+        let mask = nc.contact_mask(s.node as usize, v);
+        hold_both(touching, &s.normal, mask, v);
         touching
     }
 
@@ -226,13 +250,13 @@ impl<const D: usize> SolidWalls<D> {
             let walls = self.walls[s.solid as usize];
             if self.contact == Contact::Bilateral {
                 *t = apply_wall_normal(&mut accel[n], &s.normal, walls, self.contact);
-                NodeConditions::hold(held[n], &mut accel[n]);
+                hold_both(*t, &s.normal, held[n], &mut accel[n]);
                 continue;
             }
             let trial = momentum[n] / mass[n] + accel[n] * dt;
             let mut reached = trial;
             *t = apply_wall_normal(&mut reached, &s.normal, walls, self.contact);
-            NodeConditions::hold(held[n], &mut reached);
+            hold_both(*t, &s.normal, held[n], &mut reached);
             // What the walls take off (components they leave are kept exactly).
             accel[n] += (reached - trial) / dt;
         }
@@ -260,7 +284,7 @@ impl<const D: usize> SolidWalls<D> {
                 WallKind::Slip => *v -= s.normal * v.dot(&s.normal),
                 WallKind::NoSlip => *v = Vector::<D>::zeros(),
             }
-            NodeConditions::hold(held[n], v);
+            hold_both(true, &s.normal, held[n], v);
         }
     }
 
