@@ -91,9 +91,12 @@ pub fn classify<const D: usize>(
         let nodes = mesh.element_nodes(e);
         let fill_at_least =
             |share: f64| nodes[..=D].iter().all(|&n| full_volume[n] <= 0.0 || node_volume[n] >= share * full_volume[n]);
-        // Spray next to an opening is spray: the opening's rule is for the bulk.
-        let spray = v > 0.0 && nearly_empty(&nodes[..=D], node_volume, full_volume, fills.detached);
-        *f = v > 0.0 && (v >= rule.filled_volume || (outlet[e] && !spray) || fill_at_least(fills.surface));
+        let by_volume = v > 0.0 && (v >= rule.filled_volume || fill_at_least(fills.surface));
+        // Only an element not filled by its volume can be spray (tested only then:
+        // this runs for every element each step); spray next to an opening is
+        // spray, the opening's rule is for the bulk.
+        let spray = v > 0.0 && !by_volume && nearly_empty(&nodes[..=D], node_volume, full_volume, fills.detached);
+        *f = by_volume || (v > 0.0 && outlet[e] && !spray);
         *det = !*f && spray;
     });
 }
