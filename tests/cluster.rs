@@ -407,11 +407,38 @@ async fn a_killed_servers_job_resumes_from_its_checkpoint_elsewhere() {
 
     let mut b = Node::spawn_with("b", &db_arg, dir.path(), &every);
     let mut cb = b.client().await;
+    // A watcher that joins once b runs the resumed job is handed the profiles
+    // taken before the checkpoint (at 0.5–2 s), not only those after it.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let j = get(&mut cb, &id).await;
+        if state(&j) == JobState::Running && j.server_id == "b" {
+            break;
+        }
+        assert!(!is_final(state(&j)) && Instant::now() < deadline, "job {id} was not caught running on b: {j:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let (events, _) = watch_to_end(&mut cb, &id).await;
+    let profiles: Vec<(String, f64)> = events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Profile(p) => Some((p.name.clone(), p.t)),
+            _ => None,
+        })
+        .collect();
     let j = wait_final(&mut cb, &id, Duration::from_secs(90)).await;
     assert_eq!(state(&j), JobState::Succeeded, "{}", j.error);
     assert_eq!((j.attempts, j.server_id.as_str()), (2, "b"));
     let resumed = cb.get_result(pb::GetResultRequest { id: id.clone() }).await.unwrap().into_inner().report_json;
     let report: serde_json::Value = serde_json::from_str(&resumed).unwrap();
+    let sections: Vec<(String, f64)> = report["sections"]
+        .as_array()
+        .expect("the report has its sections")
+        .iter()
+        .map(|s| (s["name"].as_str().unwrap().to_string(), s["t"].as_f64().unwrap()))
+        .collect();
+    assert!(sections.len() >= 8, "sections at 0.5–2 s: {sections:?}");
+    assert_eq!(profiles, sections, "the watcher on b got every profile of the run once");
     let (step, time) = (report["resumed_from"]["step"].as_u64(), report["resumed_from"]["time"].as_f64());
     let (step, time) = (step.expect("resumed, not restarted"), time.unwrap());
     assert!(time >= 0.4 * 4.0 && step > 0, "resumed from the late checkpoint: step {step}, t = {time}");

@@ -616,6 +616,55 @@ async fn a_job_survives_sigkill_and_sigterm_of_the_server() {
     eprintln!("SIGTERM to exit: {:.2} s", took.as_secs_f64());
 }
 
+/// A memory figure of a process from `/proc/PID/status`, in KiB
+/// (`VmHWM`: the peak resident set; `VmRSS`: the resident set now).
+fn memory_kib(pid: u32, key: &str) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let line = status.lines().find(|l| l.starts_with(key)).unwrap_or_else(|| panic!("no {key} in {status}"));
+    line.split_whitespace().nth(1).unwrap().parse().unwrap()
+}
+
+/// Hole 1 of issue 13: a dry run (ValidateCase) of a case far too fine to
+/// run is planned from counts and checked against the limits before its
+/// points or its mesh are built, so the server's peak memory barely moves
+/// (the plan counts cells, a few bytes each under the 4e6-cell cap:
+/// measured 16 → 35 MiB). Before the fix `free-overfall` at
+/// `mesh.cell=3e-4` took the server from 11 MiB to 994 MiB. The real
+/// binary, so the peak is the server's alone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dry_run_of_a_huge_case_does_not_build_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut server = spawn_server(dir.path());
+    let mut c = connect(server.addr).await;
+    let pid = server.child.id();
+    // A first small dry run: the peak after it is the server's working size.
+    c.validate_case(pb::ValidateCaseRequest { case: Some(quick()) }).await.unwrap();
+    let before = memory_kib(pid, "VmHWM");
+    for cell in ["3e-4", "1e-4", "1e-5"] {
+        for dimension in ["2", "3"] {
+            let case = preset("free-overfall", &[&format!("mesh.cell={cell}"), &format!("dimension={dimension}")]);
+            let t = Instant::now();
+            let answer = c.validate_case(pb::ValidateCaseRequest { case: Some(case) }).await;
+            let took = t.elapsed();
+            match answer {
+                Ok(plan) => eprintln!("cell {cell}, {dimension}D: planned in {took:?}: {:?}", plan.into_inner()),
+                Err(e) => {
+                    assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+                    // Hole 6: 1e-5 was refused with "expected 1e-5 ≤ cell ≤ 100".
+                    assert!(!e.message().contains("1e-5 ≤ cell"), "a value in the stated range: {}", e.message());
+                    eprintln!("cell {cell}, {dimension}D: refused in {took:?}: {}", e.message());
+                }
+            }
+            assert!(took < Duration::from_secs(5), "a dry run from counts is quick: {took:?}");
+        }
+    }
+    let after = memory_kib(pid, "VmHWM");
+    eprintln!("server peak resident set: {} KiB before, {} KiB after the huge dry runs", before, after);
+    assert!(after < before + 64 * 1024, "the dry runs raised the peak from {before} to {after} KiB");
+    server.child.kill().unwrap();
+    server.child.wait().unwrap();
+}
+
 /// Bytes of a status as a client receives it: the message and every metadata entry.
 fn status_bytes(e: &tonic::Status) -> (usize, usize) {
     let meta: usize = e

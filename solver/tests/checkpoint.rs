@@ -9,7 +9,9 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use mpflow_solver::run::checkpoint;
-use mpflow_solver::{CheckpointError, Checkpointing, Report, Scene, Silent, Simulation, SolverError};
+use mpflow_solver::{
+    CheckpointError, Checkpointing, Observer, Report, Scene, SectionSample, Silent, Simulation, SolverError,
+};
 
 fn case(name: &str, overrides: &[&str]) -> Scene {
     let path = format!("{}/../cases/{name}.toml", env!("CARGO_MANIFEST_DIR"));
@@ -26,9 +28,24 @@ fn comparable(r: &Report) -> String {
     serde_json::to_string_pretty(&r).unwrap()
 }
 
+/// An observer that keeps the section samples it is handed.
+#[derive(Default)]
+struct Sections(Vec<SectionSample>);
+
+impl Observer for Sections {
+    fn section(&mut self, s: &SectionSample) {
+        self.0.push(s.clone());
+    }
+}
+
 /// Runs `scene` from `resume` (or t = 0) with a checkpoint after every step;
-/// returns the report, the checkpoint after step `keep` (if reached) and the last one.
-fn run_keeping(scene: &Scene, resume: Option<&[u8]>, keep: u64) -> (Report, Option<Vec<u8>>, Vec<u8>) {
+/// returns the report, the checkpoint after step `keep` (if reached), the
+/// last one and the section samples the observer was handed.
+fn run_keeping(
+    scene: &Scene,
+    resume: Option<&[u8]>,
+    keep: u64,
+) -> (Report, Option<Vec<u8>>, Vec<u8>, Vec<SectionSample>) {
     let (mut kept, mut last, mut step) =
         (None, Vec::new(), resume.map_or(0, |b| checkpoint::inspect(scene, b).unwrap().step));
     let mut sink = |bytes: Vec<u8>| {
@@ -39,9 +56,10 @@ fn run_keeping(scene: &Scene, resume: Option<&[u8]>, keep: u64) -> (Report, Opti
         last = bytes;
     };
     let every = Checkpointing { every: Duration::ZERO, sink: &mut sink };
+    let mut seen = Sections::default();
     let report =
-        mpflow_solver::run_with_checkpoints(scene, &mut Silent, &AtomicBool::new(false), resume, Some(every)).unwrap();
-    (report, kept, last)
+        mpflow_solver::run_with_checkpoints(scene, &mut seen, &AtomicBool::new(false), resume, Some(every)).unwrap();
+    (report, kept, last, seen.0)
 }
 
 /// Every point of two simulations, compared on the bits.
@@ -65,12 +83,15 @@ fn resumes_bit_for_bit<const D: usize>(scene: &Scene, fractions: &[f64]) -> Repo
     assert!(plain.steps > 10, "a run of some steps: {}", plain.steps);
     for &f in fractions {
         let at = (plain.steps as f64 * f) as u64;
-        let (whole, kept, end_state) = run_keeping(scene, None, at);
+        let (whole, kept, end_state, _) = run_keeping(scene, None, at);
         assert_eq!(comparable(&whole), comparable(&plain), "checkpointing changed the run");
         let kept = kept.expect("the checkpoint was taken");
         let info = checkpoint::inspect(scene, &kept).unwrap();
         assert_eq!(info.step, at);
-        let (resumed, _, resumed_end) = run_keeping(scene, Some(&kept), u64::MAX);
+        let (resumed, _, resumed_end, seen) = run_keeping(scene, Some(&kept), u64::MAX);
+        // The observer of the resumed run is handed every sample once: those
+        // the checkpoint holds first, then those taken after it.
+        assert_eq!(seen, plain.sections, "sections handed to the resumed run's observer");
         let from = resumed.resumed_from.expect("the report says it was resumed");
         assert_eq!((from.step, from.time), (at, info.time));
         assert!(from.time > 0.0 && from.time < plain.end_time);
@@ -124,7 +145,7 @@ fn a_3d_run_resumes_bit_for_bit() {
 #[test]
 fn a_checkpoint_of_another_scene_is_refused() {
     let scene = case("free-overfall", &["mesh.cell=0.03", "time.end=0.05"]);
-    let (_, kept, _) = run_keeping(&scene, None, 5);
+    let (_, kept, _, _) = run_keeping(&scene, None, 5);
     let kept = kept.unwrap();
     let other = scene.with_overrides(&["time.end=0.06"]).unwrap();
     let e = mpflow_solver::run_with_checkpoints(&other, &mut Silent, &AtomicBool::new(false), Some(&kept), None)

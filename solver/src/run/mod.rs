@@ -163,6 +163,12 @@ fn drive<const D: usize>(
         }
         None => (Recorder::new(scene, sim), 0.0),
     };
+    // A resumed run hands its observer the samples taken before the
+    // checkpoint, so an observer (a service's watchers) sees every sample
+    // of the run once, wherever the run started.
+    for s in recorder.sections() {
+        observer.section(s);
+    }
     let scene_json = checkpointing.as_ref().map(|_| checkpoint::scene_json(scene));
     // The sampling times the steps land on exactly.
     let mut events: Vec<(f64, Event)> = Vec::new();

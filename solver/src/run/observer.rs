@@ -89,7 +89,8 @@ impl Snapshot {
 pub trait Observer {
     /// Called at a bounded rate (about five times per wall second) and at the end.
     fn progress(&mut self, _p: &Progress) {}
-    /// Called when a section sample is taken.
+    /// Called when a section sample is taken; a run resumed from a
+    /// checkpoint first calls it for each sample the checkpoint holds.
     fn section(&mut self, _s: &SectionSample) {}
     /// Whether snapshots should be built at all (they cost a copy of the points).
     fn wants_snapshots(&self) -> bool {

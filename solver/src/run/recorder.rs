@@ -218,6 +218,11 @@ impl Recorder {
         self.sections.push(s);
     }
 
+    /// The section samples kept so far, in the order they were taken.
+    pub fn sections(&self) -> &[SectionSample] {
+        &self.sections
+    }
+
     /// Folds the step `sim` has just taken into the running extremes.
     pub fn record_step<const D: usize>(&mut self, sim: &Simulation<D>) {
         let Some(step) = sim.last_step() else { return };

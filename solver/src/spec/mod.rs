@@ -699,6 +699,7 @@ mod tests {
             ("time.end=0", "time.end"),
             ("dimension=4", "dimension"),
             ("mesh.cell=1e-5", "mesh.cell"),
+            ("mesh.cell=9e-6", "mesh.cell"),
             ("metrics=[{ name = \"beauty\" }]", "metrics[0].name"),
             ("output.series=[\"front_x\", \"nope\"]", "output.series[1]"),
             ("material.viscosity=\"thick\"", "material.viscosity"),

@@ -303,8 +303,9 @@ fn finite(field: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), Sc
     }
 }
 
+/// `v` within `[lo, hi]` and above zero (the bounds as the message states them).
 fn positive(field: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), SceneError> {
-    if v.is_finite() && v > lo && v <= hi && v > 0.0 {
+    if v.is_finite() && v >= lo && v <= hi && v > 0.0 {
         Ok(())
     } else {
         Err(invalid(field, v, allowed))
