@@ -13,7 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::core::mesh::{simplices_per_cell, CellKind, GridMesh, Vector};
+use crate::core::mesh::{simplices_per_cell, CellKind, GridMesh, Vector, MAX_NODES};
 use crate::core::solids::Shape;
 
 /// A face of the domain's bounding directions: x−, x+, y−, y+, z−, z+.
@@ -118,6 +118,11 @@ pub struct Carving {
     pub cut: Vec<bool>,
     /// Cut elements and the share of their volume outside every solid.
     pub fractions: Vec<(u32, f64)>,
+    /// Per cut element (as `fractions`), the shape function values at the
+    /// centroid of its open part, in the element's node order (first D + 1
+    /// used): `φ V_e N_j(centroid)` is `∫_open N_j dV`, the share of the open
+    /// volume that belongs to node `j`.
+    pub open_weights: Vec<[f64; MAX_NODES]>,
 }
 
 impl Carving {
@@ -346,7 +351,9 @@ fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: Solid
         return Carving::default();
     }
     let (h, nc, ns) = (mesh.h, mesh.cell_count(), simplices_per_cell(D));
-    let mut carving = Carving { carved: vec![false; nc], cut: vec![false; nc], fractions: Vec::new() };
+    let mut carving =
+        Carving { carved: vec![false; nc], cut: vec![false; nc], fractions: Vec::new(), open_weights: Vec::new() };
+    let mut sums = vec![Vector::<D>::zeros(); ns];
     let half_diagonal = 0.5 * h * (D as f64).sqrt() * (1.0 + 1e-9);
     let inside = |x: &Vector<D>| solids.iter().any(|s| s.contains(x));
     let k = simplex_sample_count::<D>();
@@ -366,9 +373,14 @@ fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: Solid
             }
             continue;
         }
-        for (s, o) in open.iter_mut().enumerate() {
-            *o = 0;
-            simplex_samples(mesh, c * ns + s, k, |x| *o += usize::from(!inside(&x)));
+        for (s, (o, m)) in open.iter_mut().zip(sums.iter_mut()).enumerate() {
+            (*o, *m) = (0, Vector::<D>::zeros());
+            simplex_samples(mesh, c * ns + s, k, |x| {
+                if !inside(&x) {
+                    *o += 1;
+                    *m += x;
+                }
+            });
         }
         let total: usize = open.iter().sum();
         if total == 0 {
@@ -377,7 +389,19 @@ fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: Solid
         } else if total < ns * per_element {
             carving.cut[c] = true;
             for (s, &o) in open.iter().enumerate() {
-                carving.fractions.push(((c * ns + s) as u32, o as f64 / per_element as f64));
+                let e = c * ns + s;
+                carving.fractions.push((e as u32, o as f64 / per_element as f64));
+                // The open centroid's weights in the element (its centroid's if
+                // nothing is open or the centroid falls outside it, a solid
+                // not convex there).
+                let mut w = [0.0; MAX_NODES];
+                w[..=D].fill(1.0 / (D as f64 + 1.0));
+                if let Some(l) = (o > 0).then(|| mesh.locate(&(sums[s] / o as f64))).flatten() {
+                    if l.elem == e {
+                        w = l.weights;
+                    }
+                }
+                carving.open_weights.push(w);
             }
         }
     }

@@ -41,6 +41,11 @@ pub struct SolidNode<const D: usize> {
     pub surface: Vector<D>,
     /// Index of the solid.
     pub solid: u32,
+    /// The factor (at least 1) on the node's mass in its acceleration: its
+    /// share of the open volume around it, `Σ φ V_e / (D + 1)`, over the
+    /// share the water there gives it, `∫_open N dV` (see
+    /// [`SolidWalls::apply_to_accelerations`]).
+    pub inertia: f64,
 }
 
 /// The solids' walls of a run.
@@ -127,6 +132,16 @@ impl<const D: usize> SolidWalls<D> {
         let mut near = vec![false; nn];
         let mut of_cut = vec![false; nn];
         let cut_elements = geo.carving.fractions.clone();
+        // Nodes of elements the surface runs through (open share strictly
+        // between 0 and 1): the wall's pressure acts on each of them.
+        let mut on_wall = vec![false; nn];
+        for &(e, open) in &cut_elements {
+            if open > 0.0 && open < 1.0 {
+                for &n in &mesh.element_nodes(e as usize)[..=D] {
+                    on_wall[n] = true;
+                }
+            }
+        }
         for c in 0..mesh.cell_count() {
             if !mesh.kind(c).present() {
                 continue;
@@ -148,6 +163,31 @@ impl<const D: usize> SolidWalls<D> {
                 }
             }
         }
+        // Per node, its share of the open volume around it as an uncut
+        // element would give it, and `∫_open N dV`, the share the water
+        // filling it maps to it: a node deep in a solid has little of the
+        // second (the open part of its elements lies at their far side).
+        let (ve, share) = (mesh.element_volume(), 1.0 / (D as f64 + 1.0));
+        let (mut uniform, mut mapped) = (vec![0.0; nn], vec![0.0; nn]);
+        for (&(e, open), w) in cut_elements.iter().zip(&carving.open_weights) {
+            for (j, &n) in mesh.element_nodes(e as usize)[..=D].iter().enumerate() {
+                uniform[n] += open * ve * share;
+                mapped[n] += open * ve * w[j];
+            }
+        }
+        for c in 0..mesh.cell_count() {
+            if !mesh.kind(c).present() || geo.carving.cut[c] {
+                continue;
+            }
+            for s in 0..ns {
+                for &n in &mesh.element_nodes(c * ns + s)[..=D] {
+                    if on_wall[n] {
+                        uniform[n] += ve * share;
+                        mapped[n] += ve * share;
+                    }
+                }
+            }
+        }
         let mut distance = vec![f64::INFINITY; nn];
         let mut nodes = Vec::new();
         for n in (0..nn).filter(|&n| near[n]) {
@@ -157,16 +197,18 @@ impl<const D: usize> SolidWalls<D> {
                 distance[n] = p.distance;
             }
             // On or inside the surface (round-off: a node on it may be a
-            // hair outside), or within `reach` of it in a cut cell: where
-            // the solid runs along grid lines it is the axis walls exactly.
+            // hair outside), a node of an element the surface cuts, or
+            // within `reach` of it in a cut cell: where the solid runs along
+            // grid lines it is the axis walls exactly.
             let reach = if of_cut[n] { reach } else { 0.0 };
-            if p.distance <= (reach + 1e-6) * h && !p.corner {
+            if (p.distance <= (reach + 1e-6) * h || on_wall[n]) && !p.corner {
                 nodes.push(SolidNode {
                     node: n as u32,
                     normal: p.normal,
                     distance: p.distance,
                     surface: p.point,
                     solid: solid as u32,
+                    inertia: if mapped[n] > 0.0 { (uniform[n] / mapped[n]).max(1.0) } else { 1.0 },
                 });
             }
         }
@@ -230,6 +272,15 @@ impl<const D: usize> SolidWalls<D> {
     /// off that velocity (its normal part on a slip wall, all of it on a
     /// no-slip wall), and the axes the box walls hold stay held. A
     /// bilateral wall takes the normal part off `a`.
+    ///
+    /// A node of cut elements moves with `(F + m g) / (s m)`, `s` its
+    /// [`SolidNode::inertia`]: its mass `m = Σ m_p N` is what gravity pulls
+    /// on (the balance of water at rest is that of `F + m g`), but a node
+    /// deep in a solid has little of it for the stiffness of the open volume
+    /// around it, and at the acoustic step it oscillated and grew (water at
+    /// rest on a 1:1.5 slope, from 2e-5 m/s at 0.03 s to 0.15 m/s at 0.15 s).
+    /// The factor gives it the inertia an uncut node with that open volume
+    /// has, so the time step's bound holds there too.
     #[allow(clippy::too_many_arguments)]
     pub fn apply_to_accelerations(
         &self,
@@ -248,6 +299,7 @@ impl<const D: usize> SolidWalls<D> {
                 continue;
             }
             let walls = self.walls[s.solid as usize];
+            accel[n] /= s.inertia;
             if self.contact == Contact::Bilateral {
                 *t = apply_wall_normal(&mut accel[n], &s.normal, walls, self.contact);
                 hold_both(*t, &s.normal, held[n], &mut accel[n]);

@@ -113,9 +113,11 @@ impl NodeConditions {
                 }
             }
         }
-        for &(e, open) in &carving.fractions {
-            for &n in &mesh.element_nodes(e as usize)[..=D] {
-                full_volume[n] -= (1.0 - open) * ve / (D as f64 + 1.0);
+        // A cut element gives each node its share of the open part,
+        // `∫_open N dV`: what a full seeding of that part maps to it.
+        for (&(e, open), w) in carving.fractions.iter().zip(&carving.open_weights) {
+            for (j, &n) in mesh.element_nodes(e as usize)[..=D].iter().enumerate() {
+                full_volume[n] += (open * w[j] - 1.0 / (D as f64 + 1.0)) * ve;
             }
         }
         let present =
