@@ -278,45 +278,6 @@ fn open_centroids<const D: usize>(
     parts.iter().filter(|(e, _)| !scales.contains_key(e)).map(|(_, &p)| p).collect()
 }
 
-/// The volumes of the points `(x, V)` seeded in a cut element, reweighted so
-/// that their centroid is `centroid`, the centroid of the element's open
-/// part, with the same total: `V_p (1 + (x_p − x̄)ᵀ λ)`, the least change
-/// that moves the centroid there. The nodal mass `Σ m_p N_i(x_p)` is then
-/// `ρ ∫_open N_i` and the element's mean hydrostatic pressure that of its
-/// open part (both are linear in the points' centroid): the truncated
-/// pattern left the solid nodes on a 1:1.5 slope with up to 50 % more mass
-/// than `ρ ∫ N`, which at rest slid them down the slope at 3 m/s². Where the
-/// points cannot reach that centroid with positive volumes (fewer than D + 1
-/// points, or the centroid outside their reach), they become one point at
-/// the centroid with the total volume.
-fn centre_cut_points<const D: usize>(points: &mut Vec<(Vector<D>, f64)>, centroid: &Vector<D>) {
-    let total: f64 = points.iter().map(|p| p.1).sum();
-    if points.is_empty() || total <= 0.0 {
-        return;
-    }
-    let mean = points.iter().fold(Vector::<D>::zeros(), |s, p| s + p.0 * p.1) / total;
-    let mut c = nalgebra::SMatrix::<f64, D, D>::zeros();
-    for (x, v) in points.iter() {
-        let r = x - mean;
-        c += r * r.transpose() * *v;
-    }
-    let factors = c.try_inverse().filter(|_| points.len() > D).map(|inv| {
-        let lambda = inv * (centroid - mean) * total;
-        points.iter().map(|(x, _)| 1.0 + (x - mean).dot(&lambda)).collect::<Vec<f64>>()
-    });
-    match factors {
-        Some(f) if f.iter().all(|&f| f > 0.05) => {
-            for (p, f) in points.iter_mut().zip(f) {
-                p.1 *= f;
-            }
-        }
-        _ => {
-            points.clear();
-            points.push((*centroid, total));
-        }
-    }
-}
-
 /// Time constant of the depth filter of a discharge inflow (s).
 pub const DISCHARGE_FOLLOW_TIME: f64 = 0.05;
 
@@ -396,42 +357,18 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         let v = w.velocity.as_ref().map_or(Vector::<D>::zeros(), |v| to_vector::<D>(v, 0.0));
         // A staircase keeps whole cells: only cut cells lose their solid part.
         let shapes: &[_] = if geometry.carving.fractions.is_empty() { &[] } else { &geometry.solids };
-        // The points of a cut element the body covers wholly, to be centred
-        // on its open part once all are seeded.
-        let mut cut_points: std::collections::BTreeMap<usize, Vec<(Vector<D>, f64)>> = Default::default();
-        let covers = |e: usize| {
-            let tol = 1e-9 * mesh.h;
-            mesh.element_nodes(e)[..=D].iter().all(|&n| {
-                let x = mesh.node_position(n);
-                (0..D).all(|d| x[d] >= lo[d] - tol && x[d] <= hi[d] + tol)
-            })
-        };
         let seeded = seed_box(mesh, lo, hi, ppe, |x, vol| {
             if shapes.iter().any(|s| s.contains(&x)) {
                 return;
             }
-            let cut = if scales.is_empty() {
-                None
+            let scale = if scales.is_empty() {
+                1.0
             } else {
-                mesh.locate(&x).and_then(|l| scales.get(&l.elem).map(|&s| (l.elem, s)))
+                mesh.locate(&x).and_then(|l| scales.get(&l.elem).copied()).unwrap_or(1.0)
             };
-            match cut {
-                Some((e, scale)) if parts.contains_key(&e) && covers(e) => {
-                    cut_points.entry(e).or_default().push((x, vol * scale));
-                }
-                _ => {
-                    let rho = w.stress.density(&water, g, surface, x[1]);
-                    particles.push(x, v, rho * vol * cut.map_or(1.0, |c| c.1), rho);
-                }
-            }
+            let rho = w.stress.density(&water, g, surface, x[1]);
+            particles.push(x, v, rho * vol * scale, rho);
         });
-        for (e, mut points) in cut_points {
-            centre_cut_points(&mut points, &parts[&e].0);
-            for (x, vol) in points {
-                let rho = w.stress.density(&water, g, surface, x[1]);
-                particles.push(x, v, rho * vol, rho);
-            }
-        }
         // Cut elements whose open part no pattern point reached: one point
         // at its centroid holding its open volume, if the body covers it.
         let mut seeded = seeded;

@@ -512,7 +512,7 @@ fn default_solid_method() -> SolidMethod {
     SolidMethod::Normal
 }
 fn default_solid_reach() -> f64 {
-    1.0
+    1.5
 }
 fn default_steady_tolerance() -> f64 {
     0.01

@@ -132,16 +132,6 @@ impl<const D: usize> SolidWalls<D> {
         let mut near = vec![false; nn];
         let mut of_cut = vec![false; nn];
         let cut_elements = geo.carving.fractions.clone();
-        // Nodes of elements the surface runs through (open share strictly
-        // between 0 and 1): the wall's pressure acts on each of them.
-        let mut on_wall = vec![false; nn];
-        for &(e, open) in &cut_elements {
-            if open > 0.0 && open < 1.0 {
-                for &n in &mesh.element_nodes(e as usize)[..=D] {
-                    on_wall[n] = true;
-                }
-            }
-        }
         for c in 0..mesh.cell_count() {
             if !mesh.kind(c).present() {
                 continue;
@@ -163,29 +153,17 @@ impl<const D: usize> SolidWalls<D> {
                 }
             }
         }
-        // Per node, its share of the open volume around it as an uncut
-        // element would give it, and `∫_open N dV`, the share the water
-        // filling it maps to it: a node deep in a solid has little of the
-        // second (the open part of its elements lies at their far side).
+        // Per node, its share of the open part of its cut elements as
+        // uncut elements would give it, `Σ φ V_e / (D + 1)`, and
+        // `∫_open N dV`, the share the water filling that part maps to it: a
+        // node deep in a solid has little of the second (the open part of its
+        // elements lies at their far side).
         let (ve, share) = (mesh.element_volume(), 1.0 / (D as f64 + 1.0));
         let (mut uniform, mut mapped) = (vec![0.0; nn], vec![0.0; nn]);
         for (&(e, open), w) in cut_elements.iter().zip(&carving.open_weights) {
             for (j, &n) in mesh.element_nodes(e as usize)[..=D].iter().enumerate() {
                 uniform[n] += open * ve * share;
                 mapped[n] += open * ve * w[j];
-            }
-        }
-        for c in 0..mesh.cell_count() {
-            if !mesh.kind(c).present() || geo.carving.cut[c] {
-                continue;
-            }
-            for s in 0..ns {
-                for &n in &mesh.element_nodes(c * ns + s)[..=D] {
-                    if on_wall[n] {
-                        uniform[n] += ve * share;
-                        mapped[n] += ve * share;
-                    }
-                }
             }
         }
         let mut distance = vec![f64::INFINITY; nn];
@@ -197,11 +175,10 @@ impl<const D: usize> SolidWalls<D> {
                 distance[n] = p.distance;
             }
             // On or inside the surface (round-off: a node on it may be a
-            // hair outside), a node of an element the surface cuts, or
-            // within `reach` of it in a cut cell: where the solid runs along
-            // grid lines it is the axis walls exactly.
+            // hair outside), or within `reach` of it in a cut cell: where
+            // the solid runs along grid lines it is the axis walls exactly.
             let reach = if of_cut[n] { reach } else { 0.0 };
-            if (p.distance <= (reach + 1e-6) * h || on_wall[n]) && !p.corner {
+            if p.distance <= (reach + 1e-6) * h && !p.corner {
                 nodes.push(SolidNode {
                     node: n as u32,
                     normal: p.normal,
