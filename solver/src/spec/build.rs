@@ -249,6 +249,21 @@ fn cut_scales<const D: usize>(geo: &Geometry<D>, ppe: usize) -> std::collections
         .collect()
 }
 
+/// Per cut element with an open share, the centroid of its open part (from
+/// the weights the carving measured, [`crate::core::geometry::Carving::open_weights`])
+/// and the share φ.
+fn open_parts<const D: usize>(geo: &Geometry<D>) -> std::collections::BTreeMap<usize, (Vector<D>, f64)> {
+    let (mesh, carving) = (&geo.mesh, &geo.carving);
+    let parts = carving.fractions.iter().zip(&carving.open_weights).filter(|(f, _)| f.1 > 0.0);
+    parts
+        .map(|(&(e, phi), w)| {
+            let nodes = mesh.element_nodes(e as usize);
+            let c = (0..=D).fold(Vector::<D>::zeros(), |c, j| c + mesh.node_position(nodes[j]) * w[j]);
+            (e as usize, (c, phi))
+        })
+        .collect()
+}
+
 /// The cut elements with an open share but no open point of the seeding
 /// pattern (`scales` has no factor for them), each with the centroid of its
 /// open part and its open share φ. Without a point such an element carries
@@ -257,28 +272,10 @@ fn cut_scales<const D: usize>(geo: &Geometry<D>, ppe: usize) -> std::collections
 /// slope at PPE 4, a tenth of an element every other cell, which left a
 /// tangential force of 0.8 N/m (30 m/s²) on the solid nodes next to it.
 fn open_centroids<const D: usize>(
-    geo: &Geometry<D>,
+    parts: &std::collections::BTreeMap<usize, (Vector<D>, f64)>,
     scales: &std::collections::HashMap<usize, f64>,
 ) -> Vec<(Vector<D>, f64)> {
-    let k = crate::core::geometry::simplex_sample_count::<D>();
-    let mut out = Vec::new();
-    for &(e, phi) in &geo.carving.fractions {
-        let e = e as usize;
-        if phi <= 0.0 || scales.contains_key(&e) {
-            continue;
-        }
-        let (mut sum, mut n) = (Vector::<D>::zeros(), 0usize);
-        crate::core::geometry::simplex_samples(&geo.mesh, e, k, |x| {
-            if !geo.solids.iter().any(|s| s.contains(&x)) {
-                sum += x;
-                n += 1;
-            }
-        });
-        if n > 0 {
-            out.push((sum / n as f64, phi));
-        }
-    }
-    out
+    parts.iter().filter(|(e, _)| !scales.contains_key(e)).map(|(_, &p)| p).collect()
 }
 
 /// Time constant of the depth filter of a discharge inflow (s).
@@ -352,7 +349,8 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
     let present = (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()).count();
     let mut particles = Particles::with_capacity(present * simplices_per_cell(D) * ppe + 16);
     let scales = cut_scales(&geometry, ppe);
-    let lonely = open_centroids(&geometry, &scales);
+    let parts = open_parts(&geometry);
+    let lonely = open_centroids(&parts, &scales);
     let (water_boxes, _) = water_boxes::<D>(scene);
     for (i, (w, (lo, hi))) in scene.water.iter().zip(&water_boxes).enumerate() {
         let surface = w.surface.unwrap_or(hi[1]);
