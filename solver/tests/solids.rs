@@ -163,16 +163,52 @@ fn broad_crested_weir_depth_on_the_crest_is_critical() {
     }
 }
 
-/// Sloped channel with Manning's n = 0.012, cell 0.01 m, at steady state:
-/// the depth over x 2–3 m against Manning's normal depth within 5 % at
-/// S = 0.01 and 0.004 (about 5 and 10 min). This is the issue's target; it
-/// is not met (docs/VALIDATION.md, "Structures (issue 12)"): +7 % at S = 0.01, and at
-/// S = 0.004 the depth falls from y_n to −5.7 % by 11.3 s, when the run
-/// stops with a point at the outfall above the density band.
+/// Uniform flow holds on a sloped bed with Manning friction: the channel of
+/// `cases/sloped-channel.toml` at S = 0.004, started at its normal depth
+/// y_n = 0.0927 m with the normal velocity U_n = q / y_n = 1.0787 m/s and fed
+/// at that depth, keeps its mean speed over x 2–3 m at U_n (t 2.5–3 s, cell
+/// 0.02 m): gravity along the bed is balanced by the bed shear of Manning's
+/// law with the column's mean velocity. Measured: +0.19 %, depth −0.12 %.
+/// With the stress of the bed nodes' own velocity acting on them alone (the
+/// rule before) the water above the bed layer feels too little friction:
+/// +1.27 % by 3 s and still speeding up, and the channel runs shallower
+/// than y_n.
+#[test]
+fn uniform_flow_holds_at_the_manning_normal_depth() {
+    let r = run(&case(
+        "sloped-channel",
+        &[
+            "mesh.cell=0.02",
+            "time.end=3.0",
+            "gravity=[0.039239, -9.809922]",
+            "water.0.max=[4.0, 0.0927]",
+            "water.0.velocity=[1.0787, 0.0]",
+            "inflow.0.min_depth=0.0927",
+            "metrics=[{ name = \"depth\", from = 2.0, to = 3.0, window = 0.5, reference = 0.0927 }, \
+             { name = \"mean_speed\", from = 2.0, to = 3.0, window = 0.5 }, { name = \"mass_balance\" }]",
+        ],
+    ));
+    let (y, u) = (metric(&r, "depth"), metric(&r, "mean_speed"));
+    println!("t 2.5-3.0 s over x 2-3 m: depth {y:.5} m (y_n 0.0927), mean speed {u:.5} m/s (U_n 1.0787)");
+    assert!((u - 1.0787).abs() <= 0.01 * 1.0787, "mean speed {u} against U_n = 1.0787");
+    assert!((y - 0.0927).abs() <= 0.03 * 0.0927, "depth {y} against y_n = 0.0927");
+    assert!(metric(&r, "mass_balance") < 1e-9);
+}
+
+/// Sloped channel with Manning's n = 0.012, cell 0.01 m, fed at its normal
+/// depth: the depth over x 2–3 m against Manning's normal depth within 5 %
+/// at S = 0.01 (from a 0.075 m start) and 0.004 (from normal flow), 12 s
+/// each (about 5 min each). Measured with the friction carried through the
+/// depth: docs/VALIDATION.md, "Structures (issue 12)".
 #[test]
 #[ignore]
 fn sloped_channel_reaches_the_manning_normal_depth() {
-    let second = ["gravity=[0.039239, -9.809922]", "water.0.max=[4.0, 0.0927]", "water.0.velocity=[1.0787, 0.0]"];
+    let second = [
+        "gravity=[0.039239, -9.809922]",
+        "inflow.0.min_depth=0.0927",
+        "water.0.max=[4.0, 0.0927]",
+        "water.0.velocity=[1.0787, 0.0]",
+    ];
     for (yn, extra) in [(0.0704, &[][..]), (0.0927, &second[..])] {
         // A tighter steady test than the weir's: at 1 % the S = 0.004 run is
         // called steady at 2.9 s while its depth still falls 0.6 mm/s.

@@ -159,7 +159,7 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
     // The solids' walls, then friction.
     let mut touching = vec![false; solids.nodes.len()];
     solids.apply_to_accelerations(nc, &m, &mv, &held, &mut accel, dt, &mut touching);
-    sim.bounds.friction.apply(nc, &m, &mv, &vol, &u0, &mut accel, dt);
+    sim.bounds.friction.apply(nc, &m, &mv, &mut accel, dt);
 
     // Point velocities, then the classical MUSL remap of the updated momentum.
     let mut mv1 = vec![Vector::<D>::zeros(); nn];

@@ -388,8 +388,7 @@ impl<const D: usize> Simulation<D> {
             );
         }
         if !bounds.friction.is_empty() {
-            let (mass, momentum, volume) = (&grid.mass, &grid.momentum, &grid.volume);
-            bounds.friction.apply(nodes, mass, momentum, volume, &grid.velocity, &mut grid.accel, dt);
+            bounds.friction.apply(nodes, &grid.mass, &grid.momentum, &mut grid.accel, dt);
         }
     }
 

@@ -1,21 +1,28 @@
-//! Bed friction: a wall shear stress from open-channel practice, applied as
-//! a tangential traction at the wall nodes.
+//! Bed friction: a wall shear stress from open-channel practice, carried
+//! through the depth of the water over the wall.
 //!
-//! The stress is `τ = ρ c_f |u| u` with the tangential velocity `u` of the
-//! node and, for **Manning's n**, `c_f = g n² / R^(1/3)`; for a **log-law
-//! roughness height** `k_s` (Keulegan's rough-wall law for the mean
-//! velocity, `U/u* = ln(12 R / k_s) / κ`), `c_f = (κ / ln(12 R / k_s))²`.
-//! `R` is the hydraulic radius, taken as the local depth (a wide channel):
-//! the water thickness along the inward normal from the wall, from the
-//! nodal fill ratios at points half a cell apart ([`WallFriction`]).
+//! The stress is `τ = ρ c_f |U| U` with `U` the mean tangential velocity of
+//! the water column over a wall node and, for **Manning's n**, `c_f = g n² /
+//! R^(1/3)`; for a **log-law roughness height** `k_s` (Keulegan's rough-wall
+//! law for the mean velocity, `U/u* = ln(12 R / k_s) / κ`), `c_f = (κ /
+//! ln(12 R / k_s))²`. `R` is the hydraulic radius, taken as the local depth
+//! (a wide channel): the water thickness along the inward normal from the
+//! wall, from the nodal fill ratios at samples a cell apart
+//! ([`WallFriction`]).
 //!
-//! The traction is integrated over the node's share of the wall area (`A_i =
-//! ∫ N_i dΓ`: half of each adjacent grid face for an axis wall, from points
-//! spread over a solid's surface for a solid) and acts on the velocity the
-//! node reaches in the step, after the wall conditions: `Δv = −Δt τ A_i /
-//! m_i` along the tangential velocity, limited so that it never reverses it
-//! ([`friction_step`], the one place the rule is applied). A node leaving
-//! the wall feels none.
+//! Both laws relate the bed shear to the depth-mean velocity, and in a real
+//! channel turbulence carries that shear up through the depth. This model
+//! resolves no turbulence (its water is nearly inviscid), so a stress
+//! applied to the wall nodes alone would slow only the bed layer while the
+//! water above kept accelerating: the channel would run shallower than the
+//! law's normal depth. The wall force `τ A_i` of each wall node (`A_i = ∫ N_i
+//! dΓ`: half of each adjacent grid face for an axis wall, from points spread
+//! over a solid's surface for a solid) is therefore spread over its column
+//! as a body force, in proportion to the water at each depth sample; in
+//! uniform flow it balances gravity along the bed at the law's normal
+//! depth. It acts on the velocities the nodes reach in the step, after the
+//! wall conditions, and never reverses one ([`friction_share`], the one
+//! place the rule is applied). A node leaving the wall feels none.
 
 use serde::{Deserialize, Serialize};
 
@@ -47,33 +54,6 @@ impl Friction {
             Friction::Roughness(ks) => (KAPPA / (12.0 * r / ks).max(3.0).ln()).powi(2),
         }
     }
-}
-
-/// The friction rule on one node: `trial` is the velocity the node reaches
-/// in the step with the wall conditions applied, `u` its velocity now, `n`
-/// the wall's unit normal (into the solid), `cf` the friction coefficient,
-/// `area` the node's wall area, `mass` its mass. The tangential part of
-/// `trial` loses `Δt ρ c_f |u_t|² A / m`, at most all of it.
-#[inline]
-#[allow(clippy::too_many_arguments)]
-pub fn friction_step<const D: usize>(
-    trial: &mut Vector<D>,
-    u: &Vector<D>,
-    n: &Vector<D>,
-    cf: f64,
-    rho: f64,
-    area: f64,
-    mass: f64,
-    dt: f64,
-) {
-    let tangential = *trial - n * trial.dot(n);
-    let speed = tangential.norm();
-    if speed <= 0.0 || mass <= 0.0 {
-        return;
-    }
-    let ut = u - n * u.dot(n);
-    let loss = (dt * rho * cf * ut.norm_squared() * area / mass).min(speed);
-    *trial -= tangential * (loss / speed);
 }
 
 /// Where the depth over a wall node is read: a point inside the water, as
@@ -108,7 +88,7 @@ pub struct WallFriction<const D: usize> {
     g: f64,
 }
 
-/// Depth samples along `-normal` from `start`, half a cell apart from half
+/// Depth samples along `-normal` from `start`, a cell apart from half
 /// a cell on, while they stay in present cells (at most 400).
 fn depth_samples<const D: usize>(
     mesh: &GridMesh<D>,
@@ -227,61 +207,117 @@ impl<const D: usize> WallFriction<D> {
         self.nodes.len()
     }
 
-    /// The local depth over friction node `k`: the water thickness along its
-    /// normal, `h Σ fill` over its samples up to the first dry one (at
-    /// least a tenth of a cell).
-    fn depth(&self, f: &FrictionNode<D>, volume: &[f64], full: &[f64]) -> f64 {
-        let mut sum = 0.0;
+    /// The water column over friction node `f`: its depth, the water
+    /// thickness along the normal (`h Σ fill` over the samples up to the
+    /// first dry one, at least a tenth of a cell), its fill-weighted mean
+    /// velocity, and the number of wet samples. Fill ratios are of mass
+    /// (`m / ρ V_full`) and velocities `p / m`: the mapped mass and momentum,
+    /// which depend on no density.
+    fn column(&self, f: &FrictionNode<D>, mass: &[f64], momentum: &[Vector<D>], full: &[f64]) -> Column<D> {
+        let (mut sum, mut flow, mut wet) = (0.0, Vector::<D>::zeros(), 0);
         for s in &self.samples[f.first as usize..(f.first + f.count) as usize] {
-            let mut fill = 0.0;
-            for j in 0..=D {
-                let n = s.nodes[j] as usize;
-                if full[n] > 0.0 {
-                    fill += s.weights[j] * (volume[n] / full[n]).min(1.0);
-                }
-            }
+            let fill = self.fill(s, mass, full);
             if fill <= 0.0 {
                 break;
             }
+            let mut u = Vector::<D>::zeros();
+            for j in 0..=D {
+                let k = s.nodes[j] as usize;
+                if mass[k] > 0.0 {
+                    u += momentum[k] * (s.weights[j] / mass[k]);
+                }
+            }
             sum += fill;
+            flow += u * fill;
+            wet += 1;
         }
-        (sum * self.h).max(0.1 * self.h)
+        Column { depth: (sum * self.h).max(0.1 * self.h), mean: flow / sum.max(f64::MIN_POSITIVE), wet }
     }
 
-    /// Friction on the nodal accelerations (walls already applied): each
-    /// friction node with mass, touching its wall, loses the tangential
-    /// velocity [`friction_step`] takes in the step from the velocity it
-    /// reaches, `p/m + a Δt` with `p` its mapped momentum; the stress is that
-    /// of its velocity `velocity` (walls applied).
+    /// The fill ratio of the water at a depth sample (0 dry, 1 full), from
+    /// the nodal masses against the mass of water filling each node's share.
+    #[inline]
+    fn fill(&self, s: &DepthSample, mass: &[f64], full: &[f64]) -> f64 {
+        let mut fill = 0.0;
+        for j in 0..=D {
+            let n = s.nodes[j] as usize;
+            if full[n] > 0.0 {
+                fill += s.weights[j] * (mass[n] / (self.rho * full[n])).min(1.0);
+            }
+        }
+        fill
+    }
+
+    /// Friction on the nodal accelerations (walls already applied). Manning's
+    /// and the log law are laws of the depth-mean velocity, and the shear
+    /// they give is carried up the depth by turbulence this model does not
+    /// resolve; so each friction node touching its wall takes the stress of
+    /// its column's mean tangential velocity `U` (from the mapped momenta
+    /// `momentum` and masses `mass`), `τ = ρ c_f |U| U`, and its wall force
+    /// `τ A_i` is spread over the column as a body force, in proportion to
+    /// the water at each sample and by the shape functions there: in uniform
+    /// flow, gravity along the bed balances it at exactly the law's normal
+    /// depth. No node's velocity along the force is reversed
+    /// ([`friction_step`] limits each share).
     #[allow(clippy::too_many_arguments)]
-    pub fn apply(
-        &self,
-        nc: &NodeConditions,
-        mass: &[f64],
-        momentum: &[Vector<D>],
-        volume: &[f64],
-        velocity: &[Vector<D>],
-        accel: &mut [Vector<D>],
-        dt: f64,
-    ) {
+    pub fn apply(&self, nc: &NodeConditions, mass: &[f64], momentum: &[Vector<D>], accel: &mut [Vector<D>], dt: f64) {
+        let full = &nc.full_volume;
         for f in &self.nodes {
             let n = f.node as usize;
             let m = mass[n];
             if m <= 0.0 || nc.inflow[n] != crate::core::boundary::NO_INFLOW {
                 continue;
             }
-            let u = velocity[n];
             let trial = momentum[n] / m + accel[n] * dt;
             // Leaving the wall: no friction.
             if trial.dot(&f.normal) < -1e-9 * trial.norm() {
                 continue;
             }
-            let cf = f.law.coefficient(self.g, self.depth(f, volume, &nc.full_volume));
-            let mut slowed = trial;
-            friction_step(&mut slowed, &u, &f.normal, cf, self.rho, f.area, m, dt);
-            accel[n] += (slowed - trial) / dt;
+            let c = self.column(f, mass, momentum, full);
+            let ut = c.mean - f.normal * c.mean.dot(&f.normal);
+            let cf = f.law.coefficient(self.g, c.depth);
+            let force = self.rho * cf * ut.norm_squared() * f.area;
+            if force <= 0.0 || c.wet == 0 {
+                continue;
+            }
+            let dir = ut / ut.norm();
+            let samples = &self.samples[f.first as usize..f.first as usize + c.wet];
+            let total: f64 = samples.iter().map(|s| self.fill(s, mass, full)).sum();
+            for s in samples {
+                let share = force * self.fill(s, mass, full) / total;
+                for j in 0..=D {
+                    let k = s.nodes[j] as usize;
+                    let mk = mass[k];
+                    if mk <= 0.0 || s.weights[j] <= 0.0 || nc.inflow[k] != crate::core::boundary::NO_INFLOW {
+                        continue;
+                    }
+                    let trial = momentum[k] / mk + accel[k] * dt;
+                    let mut slowed = trial;
+                    friction_share(&mut slowed, &dir, share * s.weights[j], mk, dt);
+                    accel[k] += (slowed - trial) / dt;
+                }
+            }
         }
     }
+}
+
+/// A friction node's water column (see [`WallFriction::column`]).
+struct Column<const D: usize> {
+    depth: f64,
+    mean: Vector<D>,
+    wet: usize,
+}
+
+/// One node's share of a column's friction force: `trial` loses
+/// `Δt force / mass` of its velocity along `dir` (the unit direction of the
+/// column's mean tangential velocity), at most all of that component.
+#[inline]
+pub fn friction_share<const D: usize>(trial: &mut Vector<D>, dir: &Vector<D>, force: f64, mass: f64, dt: f64) {
+    let along = trial.dot(dir);
+    if along <= 0.0 || mass <= 0.0 {
+        return;
+    }
+    *trial -= dir * (dt * force / mass).min(along);
 }
 
 #[cfg(test)]
@@ -290,15 +326,17 @@ mod tests {
 
     #[test]
     fn friction_slows_and_never_reverses() {
-        let n = Vector::<2>::new(0.0, -1.0);
-        let u = Vector::<2>::new(1.0, 0.0);
-        let mut v = u;
-        friction_step(&mut v, &u, &n, 0.01, 1000.0, 0.01, 0.1, 1e-4);
-        // Δv = Δt ρ c_f u² A / m = 1e-4 · 1000 · 0.01 · 1 · 0.01 / 0.1 = 1e-4.
-        assert!((v[0] - (1.0 - 1e-4)).abs() < 1e-12 && v[1] == 0.0, "{v:?}");
-        let mut v = u;
-        friction_step(&mut v, &u, &n, 1e6, 1000.0, 1.0, 1e-6, 1.0);
-        assert_eq!(v, Vector::<2>::zeros(), "limited to a stop");
+        let dir = Vector::<2>::new(1.0, 0.0);
+        let mut v = Vector::<2>::new(1.0, 0.5);
+        // Δv = Δt F / m = 1e-4 · 0.1 / 0.1 = 1e-4 along dir only.
+        friction_share(&mut v, &dir, 0.1, 0.1, 1e-4);
+        assert!((v[0] - (1.0 - 1e-4)).abs() < 1e-15 && v[1] == 0.5, "{v:?}");
+        let mut v = Vector::<2>::new(1.0, 0.5);
+        friction_share(&mut v, &dir, 1e6, 1e-6, 1.0);
+        assert_eq!(v, Vector::<2>::new(0.0, 0.5), "limited to a stop along the force");
+        let mut v = Vector::<2>::new(-1.0, 0.0);
+        friction_share(&mut v, &dir, 1.0, 1.0, 1.0);
+        assert_eq!(v, Vector::<2>::new(-1.0, 0.0), "a node moving against the column's flow is not pushed");
         // Manning: c_f = g n² / R^(1/3).
         assert!((Friction::Manning(0.012).coefficient(9.81, 0.125) - 9.81 * 1.44e-4 / 0.5).abs() < 1e-15);
     }
