@@ -139,6 +139,8 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         let cell_volume = |c: usize| (0..ns).map(|s| ev_vol[c * ns + s]).sum();
         out.apply_traction(mesh, &water, sim.g, dt, cell_volume, &mut force);
     }
+    // Bed friction, a force like the tractions.
+    sim.bounds.friction.apply(nc, &m, &mv, &sim.held, &sim.solid_touching, &mut force, dt);
 
     // Nodal accelerations with the walls (which decide the axes they hold
     // for the step) and the inflow history.
@@ -156,10 +158,9 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
             a
         })
         .collect();
-    // The solids' walls, then friction.
+    // The solids' walls.
     let mut touching = vec![false; solids.nodes.len()];
     solids.apply_to_accelerations(nc, &m, &mv, &held, &mut accel, dt, &mut touching);
-    sim.bounds.friction.apply(nc, &m, &mv, &mut accel, dt);
 
     // Point velocities, then the classical MUSL remap of the updated momentum.
     let mut mv1 = vec![Vector::<D>::zeros(); nn];

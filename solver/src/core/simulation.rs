@@ -371,6 +371,12 @@ impl<const D: usize> Simulation<D> {
             // The traction acts on nodes of cells holding water: active nodes.
             acc[0].force_nodes = acc[0].force_nodes.union(grid.active);
         }
+        if !bounds.friction.is_empty() {
+            let (held, touching) = (&self.held, &self.solid_touching);
+            bounds.friction.apply(&bounds.nodes, &grid.mass, &grid.momentum, held, touching, &mut acc[0].force, dt);
+            // Friction acts on nodes holding water: active nodes.
+            acc[0].force_nodes = acc[0].force_nodes.union(grid.active);
+        }
         let inflows = &bounds.inflows;
         let inflow_a = |i: usize| (inflows[i].velocity(t1) - inflows[i].velocity(t0)) / dt;
         nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, dt, &mut self.held, inflow_a);
@@ -386,9 +392,6 @@ impl<const D: usize> Simulation<D> {
                 dt,
                 touching,
             );
-        }
-        if !bounds.friction.is_empty() {
-            bounds.friction.apply(nodes, &grid.mass, &grid.momentum, &mut grid.accel, dt);
         }
     }
 

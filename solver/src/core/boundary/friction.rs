@@ -73,9 +73,22 @@ struct FrictionNode<const D: usize> {
     /// The node's share of the wall area (m², m in 2D).
     area: f64,
     law: Friction,
+    /// How its contact with the wall is read.
+    contact: WallContact,
     /// Its depth samples, `samples[first..first + count]`.
     first: u32,
     count: u32,
+}
+
+/// Where a friction node's contact with its wall is read: the wall
+/// conditions' own decision of the step before (friction is a force, formed
+/// before this step's walls decide).
+#[derive(Debug, Clone, Copy)]
+enum WallContact {
+    /// The box wall normal to this axis held the node.
+    Axis(u8),
+    /// Solid node `i` of [`SolidWalls::nodes`] touched its solid.
+    Solid(u32),
 }
 
 /// The friction of every wall of a run that has one.
@@ -83,6 +96,10 @@ struct FrictionNode<const D: usize> {
 pub struct WallFriction<const D: usize> {
     nodes: Vec<FrictionNode<D>>,
     samples: Vec<DepthSample>,
+    /// Per mesh node, the number of column samples it takes friction from
+    /// (empty without friction): each share is limited to that part of the
+    /// node's velocity, so that all of them together never reverse it.
+    touches: Vec<u32>,
     h: f64,
     rho: f64,
     g: f64,
@@ -112,7 +129,7 @@ fn depth_samples<const D: usize>(
 impl<const D: usize> WallFriction<D> {
     /// No friction anywhere.
     pub fn none() -> Self {
-        WallFriction { nodes: Vec::new(), samples: Vec::new(), h: 1.0, rho: 0.0, g: 0.0 }
+        WallFriction { nodes: Vec::new(), samples: Vec::new(), touches: Vec::new(), h: 1.0, rho: 0.0, g: 0.0 }
     }
 
     /// Friction `boxes` on the axis walls normal to the first `axes` axes
@@ -130,7 +147,7 @@ impl<const D: usize> WallFriction<D> {
         rho: f64,
         g: f64,
     ) -> Self {
-        let mut out = WallFriction { nodes: Vec::new(), samples: Vec::new(), h: mesh.h, rho, g };
+        let mut out = WallFriction { nodes: Vec::new(), samples: Vec::new(), touches: Vec::new(), h: mesh.h, rho, g };
         let h = mesh.h;
         if let Some(law) = boxes {
             let present = |ijk: [i64; D]| mesh.kind_at(ijk).present();
@@ -164,7 +181,8 @@ impl<const D: usize> WallFriction<D> {
                         let mut normal = Vector::<D>::zeros();
                         normal[d] = side;
                         let (first, count) = depth_samples(mesh, &mesh.node_position(n), &normal, &mut out.samples);
-                        out.nodes.push(FrictionNode { node: n as u32, normal, area, law, first, count });
+                        let contact = WallContact::Axis(d as u8);
+                        out.nodes.push(FrictionNode { node: n as u32, normal, area, law, contact, first, count });
                     }
                 }
             }
@@ -184,14 +202,32 @@ impl<const D: usize> WallFriction<D> {
                     }
                 }
             }
+            let mut solid_node = vec![u32::MAX; mesh.node_count()];
+            for (i, sn) in solids.nodes.iter().enumerate() {
+                solid_node[sn.node as usize] = i as u32;
+            }
             for (n, &a) in area.iter().enumerate() {
-                if a <= 0.0 {
+                // A node off the solid nodes has no wall condition to be in contact through.
+                if a <= 0.0 || solid_node[n] == u32::MAX {
                     continue;
                 }
                 let Some((i, p)) = nearest(solids.shapes(), &mesh.node_position(n)) else { continue };
                 let Some(law) = solid_laws.get(i).copied().flatten() else { continue };
                 let (first, count) = depth_samples(mesh, &p.point, &p.normal, &mut out.samples);
-                out.nodes.push(FrictionNode { node: n as u32, normal: p.normal, area: a, law, first, count });
+                let contact = WallContact::Solid(solid_node[n]);
+                out.nodes.push(FrictionNode { node: n as u32, normal: p.normal, area: a, law, contact, first, count });
+            }
+        }
+        if !out.nodes.is_empty() {
+            out.touches = vec![0; mesh.node_count()];
+            for f in &out.nodes {
+                for s in &out.samples[f.first as usize..(f.first + f.count) as usize] {
+                    for j in 0..=D {
+                        if s.weights[j] > 0.0 {
+                            out.touches[s.nodes[j] as usize] += 1;
+                        }
+                    }
+                }
             }
         }
         out
@@ -248,19 +284,32 @@ impl<const D: usize> WallFriction<D> {
         fill
     }
 
-    /// Friction on the nodal accelerations (walls already applied). Manning's
-    /// and the log law are laws of the depth-mean velocity, and the shear
-    /// they give is carried up the depth by turbulence this model does not
-    /// resolve; so each friction node touching its wall takes the stress of
+    /// Friction as nodal forces, added to `force` before the accelerations
+    /// and the wall conditions are formed (so the walls hold what friction
+    /// pushes into them, as they hold every other force). Manning's and the
+    /// log law are laws of the depth-mean velocity, and the shear they give
+    /// is carried up the depth by turbulence this model does not resolve; so
+    /// each friction node in contact with its wall (as the walls decided in
+    /// the step before: `held`, the axes the box walls held, and `touching`,
+    /// the solid nodes' contacts) takes the stress of
     /// its column's mean tangential velocity `U` (from the mapped momenta
     /// `momentum` and masses `mass`), `τ = ρ c_f |U| U`, and its wall force
     /// `τ A_i` is spread over the column as a body force, in proportion to
     /// the water at each sample and by the shape functions there: in uniform
     /// flow, gravity along the bed balances it at exactly the law's normal
-    /// depth. No node's velocity along the force is reversed
-    /// ([`friction_step`] limits each share).
+    /// depth. No node's velocity along a force is reversed by the step
+    /// ([`friction_share`] limits each share).
     #[allow(clippy::too_many_arguments)]
-    pub fn apply(&self, nc: &NodeConditions, mass: &[f64], momentum: &[Vector<D>], accel: &mut [Vector<D>], dt: f64) {
+    pub fn apply(
+        &self,
+        nc: &NodeConditions,
+        mass: &[f64],
+        momentum: &[Vector<D>],
+        held: &[u8],
+        touching: &[bool],
+        force: &mut [Vector<D>],
+        dt: f64,
+    ) {
         let full = &nc.full_volume;
         for f in &self.nodes {
             let n = f.node as usize;
@@ -268,33 +317,34 @@ impl<const D: usize> WallFriction<D> {
             if m <= 0.0 || nc.inflow[n] != crate::core::boundary::NO_INFLOW {
                 continue;
             }
-            let trial = momentum[n] / m + accel[n] * dt;
-            // Leaving the wall: no friction.
-            if trial.dot(&f.normal) < -1e-9 * trial.norm() {
+            let in_contact = match f.contact {
+                WallContact::Axis(d) => held[n] & (1 << d) != 0,
+                WallContact::Solid(i) => touching.get(i as usize).copied().unwrap_or(false),
+            };
+            // Away from the wall (water leaving it): no friction.
+            if !in_contact {
                 continue;
             }
             let c = self.column(f, mass, momentum, full);
             let ut = c.mean - f.normal * c.mean.dot(&f.normal);
             let cf = f.law.coefficient(self.g, c.depth);
-            let force = self.rho * cf * ut.norm_squared() * f.area;
-            if force <= 0.0 || c.wet == 0 {
+            let total_force = self.rho * cf * ut.norm_squared() * f.area;
+            if total_force <= 0.0 || c.wet == 0 {
                 continue;
             }
             let dir = ut / ut.norm();
             let samples = &self.samples[f.first as usize..f.first as usize + c.wet];
             let total: f64 = samples.iter().map(|s| self.fill(s, mass, full)).sum();
             for s in samples {
-                let share = force * self.fill(s, mass, full) / total;
+                let share = total_force * self.fill(s, mass, full) / total;
                 for j in 0..=D {
                     let k = s.nodes[j] as usize;
                     let mk = mass[k];
                     if mk <= 0.0 || s.weights[j] <= 0.0 || nc.inflow[k] != crate::core::boundary::NO_INFLOW {
                         continue;
                     }
-                    let trial = momentum[k] / mk + accel[k] * dt;
-                    let mut slowed = trial;
-                    friction_share(&mut slowed, &dir, share * s.weights[j], mk, dt);
-                    accel[k] += (slowed - trial) / dt;
+                    let along = momentum[k].dot(&dir) / mk / self.touches[k].max(1) as f64;
+                    force[k] -= dir * friction_share(share * s.weights[j], along, mk, dt);
                 }
             }
         }
@@ -308,16 +358,17 @@ struct Column<const D: usize> {
     wet: usize,
 }
 
-/// One node's share of a column's friction force: `trial` loses
-/// `Δt force / mass` of its velocity along `dir` (the unit direction of the
-/// column's mean tangential velocity), at most all of that component.
+/// The force (N, or N/m in 2D) with which a node of mass `mass` takes its
+/// share `force` of a column's friction in a step `dt`, against its velocity
+/// `along` in the direction of the column's flow: all of it while the step
+/// would not reverse that velocity, at most what stops it, none when the
+/// node does not move with the flow.
 #[inline]
-pub fn friction_share<const D: usize>(trial: &mut Vector<D>, dir: &Vector<D>, force: f64, mass: f64, dt: f64) {
-    let along = trial.dot(dir);
-    if along <= 0.0 || mass <= 0.0 {
-        return;
+pub fn friction_share(force: f64, along: f64, mass: f64, dt: f64) -> f64 {
+    if along <= 0.0 || mass <= 0.0 || dt <= 0.0 {
+        return 0.0;
     }
-    *trial -= dir * (dt * force / mass).min(along);
+    force.min(along * mass / dt)
 }
 
 #[cfg(test)]
@@ -326,17 +377,12 @@ mod tests {
 
     #[test]
     fn friction_slows_and_never_reverses() {
-        let dir = Vector::<2>::new(1.0, 0.0);
-        let mut v = Vector::<2>::new(1.0, 0.5);
-        // Δv = Δt F / m = 1e-4 · 0.1 / 0.1 = 1e-4 along dir only.
-        friction_share(&mut v, &dir, 0.1, 0.1, 1e-4);
-        assert!((v[0] - (1.0 - 1e-4)).abs() < 1e-15 && v[1] == 0.5, "{v:?}");
-        let mut v = Vector::<2>::new(1.0, 0.5);
-        friction_share(&mut v, &dir, 1e6, 1e-6, 1.0);
-        assert_eq!(v, Vector::<2>::new(0.0, 0.5), "limited to a stop along the force");
-        let mut v = Vector::<2>::new(-1.0, 0.0);
-        friction_share(&mut v, &dir, 1.0, 1.0, 1.0);
-        assert_eq!(v, Vector::<2>::new(-1.0, 0.0), "a node moving against the column's flow is not pushed");
+        // Δv = Δt F / m = 1e-4 · 0.1 / 0.1 = 1e-4: all of the share.
+        assert_eq!(friction_share(0.1, 1.0, 0.1, 1e-4), 0.1);
+        // A share that would stop the node within the step: what stops it.
+        assert!((friction_share(1e6, 0.5, 1e-6, 1.0) - 0.5e-6).abs() < 1e-18);
+        // A node moving against the column's flow is not pushed.
+        assert_eq!(friction_share(1.0, -1.0, 1.0, 1.0), 0.0);
         // Manning: c_f = g n² / R^(1/3).
         assert!((Friction::Manning(0.012).coefficient(9.81, 0.125) - 9.81 * 1.44e-4 / 0.5).abs() < 1e-15);
     }
