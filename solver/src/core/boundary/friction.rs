@@ -20,9 +20,12 @@
 //! over a solid's surface for a solid) is therefore spread over its column
 //! as a body force, in proportion to the water at each depth sample; in
 //! uniform flow it balances gravity along the bed at the law's normal
-//! depth. It acts on the velocities the nodes reach in the step, after the
-//! wall conditions, and never reverses one ([`friction_share`], the one
-//! place the rule is applied). A node leaving the wall feels none.
+//! depth. It is a nodal force, formed with the other forces before the
+//! wall conditions, so the walls hold whatever part of it points into them;
+//! a share never reverses a node's velocity along it ([`friction_share`],
+//! the one place the rule is applied). A wall node feels friction while its
+//! wall held it in the step before (the walls decide contact after the
+//! forces); water leaving the wall feels none.
 
 use serde::{Deserialize, Serialize};
 
