@@ -249,7 +249,7 @@ impl<const D: usize> WallFriction<D> {
     /// The water column over friction node `f`: its depth, the water
     /// thickness along the normal (`h Σ fill` over the samples up to the
     /// first dry one, at least a tenth of a cell), its fill-weighted mean
-    /// velocity, and the number of wet samples. Fill ratios are of mass
+    /// velocity, the number of wet samples and the sum of their fills. Fill ratios are of mass
     /// (`m / ρ V_full`) and velocities `p / m`: the mapped mass and momentum,
     /// which depend on no density.
     fn column(&self, f: &FrictionNode<D>, mass: &[f64], momentum: &[Vector<D>], full: &[f64]) -> Column<D> {
@@ -270,7 +270,7 @@ impl<const D: usize> WallFriction<D> {
             flow += u * fill;
             wet += 1;
         }
-        Column { depth: (sum * self.h).max(0.1 * self.h), mean: flow / sum.max(f64::MIN_POSITIVE), wet }
+        Column { depth: (sum * self.h).max(0.1 * self.h), mean: flow / sum.max(f64::MIN_POSITIVE), wet, fills: sum }
     }
 
     /// The fill ratio of the water at a depth sample (0 dry, 1 full), from
@@ -337,9 +337,8 @@ impl<const D: usize> WallFriction<D> {
             }
             let dir = ut / ut.norm();
             let samples = &self.samples[f.first as usize..f.first as usize + c.wet];
-            let total: f64 = samples.iter().map(|s| self.fill(s, mass, full)).sum();
             for s in samples {
-                let share = total_force * self.fill(s, mass, full) / total;
+                let share = total_force * self.fill(s, mass, full) / c.fills;
                 for j in 0..=D {
                     let k = s.nodes[j] as usize;
                     let mk = mass[k];
@@ -359,6 +358,8 @@ struct Column<const D: usize> {
     depth: f64,
     mean: Vector<D>,
     wet: usize,
+    /// The sum of the wet samples' fills (the depth in cells).
+    fills: f64,
 }
 
 /// The force (N, or N/m in 2D) with which a node of mass `mass` takes its
