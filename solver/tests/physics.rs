@@ -372,6 +372,87 @@ fn dam_break_sloshes_to_two_seconds() {
     assert!(e_end < 0.8 * e0, "the sloshing should have lost energy: {e_end} of {e0} J");
 }
 
+/// The dam break of issue 11 in a tank 4a long (a = 0.05715 m, column 2a
+/// high, cell a/20, a closed box 12a high), run to T = t √(2g/a) = 10: the
+/// surge reaches the far wall at T ≈ 3, runs up it far above the column's
+/// height, falls back and runs back along the bed. The run must not stop
+/// and must keep its mass; before the impact its front must be the front
+/// of the same column in a long tank (within 1 %: the far wall is not felt
+/// before the water reaches it, and the separable walls and the spray rule
+/// of issue 11 do not change it). Front and run-up ignore spray, as the
+/// `front_x` metric does.
+#[test]
+fn dam_break_in_a_short_tank_runs_up_the_far_wall_and_falls_back() {
+    let a: f64 = 0.05715;
+    let rate = (2.0 * G / a).sqrt();
+    let cell = a / 20.0;
+    // Every ΔT = 0.1: (T, front / a, run-up / a), run-up being the highest
+    // point of the water body within one cell of x = `wall`.
+    let run = |length: f64, end: f64, walls: &str| {
+        let scene = Scene::from_toml_str(&format!(
+            r#"
+            name = "tank"
+            {walls}
+            [mesh]
+            cell = {cell}
+            boxes = [{{ min = [0.0, 0.0], max = [{length}, {height}] }}]
+            [time]
+            end = {end}
+            [[water]]
+            min = [0.0, 0.0]
+            max = [{a}, {h}]
+            "#,
+            height = 12.0 * a,
+            h = 2.0 * a,
+        ))
+        .unwrap();
+        let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
+        let mut samples = Vec::new();
+        let mut next = 0.0;
+        while sim.time() < end {
+            sim.step().unwrap_or_else(|e| panic!("the dam break in a tank {:.1} a long stopped: {e}", length / a));
+            if sim.time() >= next {
+                let detached = sim.detached_points();
+                let p = sim.particles();
+                let bulk = || (0..p.len()).filter(|&i| !detached[i]);
+                let front = bulk().map(|i| p.x[i][0]).fold(0.0, f64::max);
+                let runup = bulk().filter(|&i| p.x[i][0] > length - cell).map(|i| p.x[i][1]).fold(0.0, f64::max);
+                samples.push((sim.time() * rate, front / a, runup / a));
+                next += 0.1 / rate;
+            }
+        }
+        assert_eq!(sim.particles().len(), sim.initial_points());
+        assert!(sim.mass_balance_error() < 1e-12, "mass error {:e}", sim.mass_balance_error());
+        samples
+    };
+    let short = run(4.0 * a, 10.0 / rate, "");
+    // The control: a long tank with the walls and the water of before issue
+    // 11 (bilateral walls, no spray rule).
+    let long = run(8.0 * a, 3.0 / rate, "[boundary]\ncontact = \"bilateral\"\n[material]\ndetached_fill = 0.0");
+    let history: Vec<String> = short.iter().step_by(5).map(|s| format!("{:.1}:{:.2}", s.0, s.2)).collect();
+    println!("run-up (T: height / a): {}", history.join(" "));
+    let first = short.iter().find(|s| s.2 > 0.0).map(|s| s.0).unwrap();
+    let peak = short.iter().cloned().fold((0.0, 0.0, 0.0), |m, s| if s.2 > m.2 { s } else { m });
+    let last = short.last().unwrap();
+    println!(
+        "short tank: water at the far wall from T = {first:.2}, run-up {:.2} a at T = {:.2}, {:.2} a at T = {:.2}",
+        peak.2, peak.0, last.2, last.0
+    );
+    assert!(first > 1.5 && first < 3.5, "the surge should reach the far wall at T ≈ 3, not {first:.2}");
+    assert!(peak.2 > 2.0, "the splash should rise above the column's height 2a, not {:.2} a", peak.2);
+    assert!(last.2 < 0.5 * peak.2, "by T = 10 the splash should have fallen back ({:.2} a of {:.2} a)", last.2, peak.2);
+    let mut worst = 0.0f64;
+    for (s, l) in short.iter().zip(&long).filter(|(s, _)| s.0 < first - 0.2) {
+        worst = worst.max((s.1 - l.1).abs() / l.1);
+    }
+    println!(
+        "front before the impact (T < {:.2}): largest difference from the long tank with bilateral walls {:.3} %",
+        first - 0.2,
+        worst * 100.0
+    );
+    assert!(worst < 0.01, "the far wall moved the front before the impact by {:.2} %", worst * 100.0);
+}
+
 /// A column whose edge falls a hair past a grid line (cell 0.0024333 m, edge
 /// at 0.146 m: 0.0008 cells past the 60th line) is snapped onto the line,
 /// not seeded with a sliver of near-zero-volume points, says so, and runs.

@@ -129,7 +129,7 @@ pub fn variants() -> Vec<Variant> {
                 "time.end=3.0",
                 "inflow.0.velocity=2.5056",
                 "water.0.velocity=[2.5056, 0.0]",
-                "water.1.max=[2.0, 0.20715]",
+                "water.1.max=[4.0, 0.20715]",
                 "water.1.velocity=[0.48382, 0.0]",
                 "outflow.0.level=0.20715",
                 "metrics=[]",
