@@ -387,12 +387,13 @@ fn dam_break_in_a_short_tank_runs_up_the_far_wall_and_falls_back() {
     let rate = (2.0 * G / a).sqrt();
     let cell = a / 20.0;
     // Every ΔT = 0.1: (T, front / a, run-up / a), run-up being the highest
-    // point of the water body within one cell of x = `wall`.
-    let run = |length: f64, end: f64, walls: &str| {
+    // point of the water body within one cell of the far wall, x = `length`;
+    // `keys` are further scene keys.
+    let run = |length: f64, end: f64, keys: &str| {
         let scene = Scene::from_toml_str(&format!(
             r#"
             name = "tank"
-            {walls}
+            {keys}
             [mesh]
             cell = {cell}
             boxes = [{{ min = [0.0, 0.0], max = [{length}, {height}] }}]
