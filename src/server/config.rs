@@ -29,7 +29,7 @@ pub struct ServeArgs {
     /// they would one after the other.
     #[arg(long, env = "MPFLOW_WORKERS", default_value_t = 1)]
     pub workers: usize,
-    /// Solver threads shared by the running jobs (default: all cores).
+    /// Solver threads, split evenly between the workers (default: all cores).
     #[arg(long, env = "MPFLOW_THREADS")]
     pub threads: Option<usize>,
     /// Most jobs waiting in the queue; more submissions get RESOURCE_EXHAUSTED.

@@ -100,7 +100,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(&Database::Sqlite(dir.path().join("jobs.db"))).await.unwrap();
         let pool = Arc::new(rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap());
-        let ctx = Shared::new(Config::new(dir.path()), store.clone(), "A".into(), pool);
+        let ctx = Shared::new(Config::new(dir.path()), store.clone(), "A".into(), vec![pool]);
         let long = Duration::from_secs(30);
         let mut ids = Vec::new();
         for (name, lease) in [("kept", long), ("cancelled", long), ("lost", Duration::from_millis(1))] {

@@ -114,8 +114,8 @@ pub struct Shared {
     pub planning: Arc<Semaphore>,
     /// Begins shutdown (see [`Shared::begin_shutdown`]).
     shutdown: shutdown::Trigger,
-    /// Threads the solver runs on.
-    pub pool: Arc<rayon::ThreadPool>,
+    /// The solver's threads: one pool per worker (see [`solver_pools`]).
+    pub pools: Vec<Arc<rayon::ThreadPool>>,
     /// Particle-steps per second, 2D and 3D: measured at start, then
     /// following the runs that finish here.
     throughput: Mutex<[f64; 2]>,
@@ -123,8 +123,10 @@ pub struct Shared {
 
 impl Shared {
     /// The state of a server `server_id` on `store`, with no job live yet.
-    pub fn new(config: Config, store: store::Store, server_id: String, pool: Arc<rayon::ThreadPool>) -> Shared {
-        let rates = calibrate(&pool);
+    /// `pools` holds at least one pool; worker `n` runs on `pools[n % len]`.
+    pub fn new(config: Config, store: store::Store, server_id: String, pools: Vec<Arc<rayon::ThreadPool>>) -> Shared {
+        // A job runs on one worker's pool: that is the rate its estimate needs.
+        let rates = calibrate(&pools[0]);
         Shared {
             store,
             hub: live::Hub::default(),
@@ -132,7 +134,7 @@ impl Shared {
             server_id,
             planning: Arc::new(Semaphore::new(config.planners.max(1))),
             shutdown: shutdown::Trigger::default(),
-            pool,
+            pools,
             throughput: Mutex::new(rates),
             config,
         }
@@ -239,15 +241,16 @@ pub async fn serve(
             "jobs left RUNNING by a server process that died"
         );
     }
-    let pool = Arc::new(solver_pool(config.threads, config.workers)?);
-    let ctx = Arc::new(Shared::new(config, store.clone(), server_id, pool.clone()));
+    let pools: Vec<_> = solver_pools(config.threads, config.workers)?.into_iter().map(Arc::new).collect();
+    let solver_threads: usize = pools.iter().map(|p| p.current_num_threads()).sum();
+    let ctx = Arc::new(Shared::new(config, store.clone(), server_id, pools));
     let addr = listener.local_addr().ok();
     info!(
         ?addr,
         server_id = %ctx.server_id,
         db = %ctx.config.db.describe(),
         workers = ctx.config.workers,
-        solver_threads = pool.current_num_threads(),
+        solver_threads,
         auth = ctx.config.token.is_some(),
         tls = tls.is_some(),
         lease_seconds = ctx.config.lease.as_secs_f64(),
@@ -321,13 +324,24 @@ pub async fn serve(
     Ok(result?)
 }
 
-/// The rayon pool the solver runs on: all cores unless `threads` is given,
-/// and never fewer threads than workers. Each running job occupies one pool
-/// thread for as long as it runs (`install` blocks it), so with fewer threads
-/// than workers a job would wait for another to finish before it could start.
-fn solver_pool(threads: Option<usize>, workers: usize) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
-    let n = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    rayon::ThreadPoolBuilder::new().thread_name(|i| format!("solver-{i}")).num_threads(n.max(workers)).build()
+/// The rayon pools the solver runs on, one per worker: all cores unless
+/// `threads` is given, split evenly between the workers, at least one
+/// thread each.
+///
+/// Jobs must not share a pool. A rayon thread that waits for its part of
+/// one job's parallel step may pick up another job's whole run from the
+/// pool's queue and execute it before returning, so the first job stalls
+/// until the second has finished (`tests/service.rs` saw a job make no
+/// progress for 21 s while another ran).
+fn solver_pools(threads: Option<usize>, workers: usize) -> Result<Vec<rayon::ThreadPool>, rayon::ThreadPoolBuildError> {
+    let total = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let workers = workers.max(1);
+    (0..workers)
+        .map(|w| {
+            let n = (total / workers + usize::from(w < total % workers)).max(1);
+            rayon::ThreadPoolBuilder::new().thread_name(move |i| format!("solver-{w}-{i}")).num_threads(n).build()
+        })
+        .collect()
 }
 
 /// `mpflow serve`: sets up logging and the runtime, binds the listen address
@@ -353,4 +367,21 @@ pub fn run_blocking(args: ServeArgs) -> anyhow::Result<()> {
     // Blocking solver threads have seen their cancel flags; do not wait on them forever.
     runtime.shutdown_timeout(std::time::Duration::from_secs(1));
     result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_solver_threads_are_split_between_the_workers() {
+        let sizes = |threads, workers| -> Vec<usize> {
+            solver_pools(threads, workers).unwrap().iter().map(|p| p.current_num_threads()).collect()
+        };
+        assert_eq!(sizes(Some(5), 2), [3, 2]);
+        assert_eq!(sizes(Some(4), 1), [4]);
+        // Never a worker without a thread, even with fewer threads than workers.
+        assert_eq!(sizes(Some(1), 3), [1, 1, 1]);
+        assert_eq!(sizes(Some(2), 0), [2]);
+    }
 }

@@ -7,8 +7,9 @@
 //!
 //! The solver is synchronous and CPU-bound, so it never runs on the async
 //! runtime: it goes to a blocking thread (`spawn_blocking`) which hands the
-//! work to the server's rayon pool (`pool.install`), where the solver
-//! parallelises each step. The async side only awaits the join handle. The
+//! work to its worker's own rayon pool (`pool.install`), where the solver
+//! parallelises each step; workers do not share a pool, so one job's run
+//! never waits inside another's. The async side only awaits the join handle. The
 //! solver sees the job through two things:
 //!
 //! * a **cancel flag** (`AtomicBool`) that it checks every step; CancelJob and
@@ -58,7 +59,7 @@ pub async fn worker(ctx: Arc<Shared>, n: usize) {
         match ctx.store.claim(&ctx.server_id, ctx.config.lease).await {
             Ok(Some(job)) => {
                 let span = tracing::info_span!("job", id = job.id, case = %job.case_name, worker = n);
-                run_job(&ctx, job).instrument(span).await;
+                run_job(&ctx, n, job).instrument(span).await;
             }
             Ok(None) => {
                 tokio::select! {
@@ -86,7 +87,8 @@ enum Outcome {
     Storage(String),
 }
 
-async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
+/// Runs `job` on worker `n`'s solver pool.
+async fn run_job(ctx: &Arc<Shared>, n: usize, job: JobRecord) {
     info!(attempt = job.attempts, "claimed");
     let live = ctx.hub.get_or_create(job.id);
     for flag in [&*live.cancel, &live.user_cancel, &live.lost] {
@@ -125,7 +127,7 @@ async fn run_job(ctx: &Arc<Shared>, job: JobRecord) {
     let outcome = match Scene::from_toml_str(&job.scene_toml) {
         Err(e) => Outcome::Solver(e.into(), None),
         Ok(scene) => {
-            let pool = ctx.pool.clone();
+            let pool = ctx.pools[n % ctx.pools.len()].clone();
             let observer_live = live.clone();
             let interval = ctx.config.progress_interval;
             let every = ctx.config.checkpoint_interval;
