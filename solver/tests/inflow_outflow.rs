@@ -194,23 +194,24 @@ fn a_run_can_end_at_steady_state() {
 /// A hydraulic jump at F1 = 2 (y1 = 0.04 m, Bélanger's y2 = 0.0949 m
 /// downstream), coarse (y1 two cells) and short: the supercritical stream
 /// and the subcritical one stay apart by a jump that holds its place (its
-/// drift judged over the last second, the run being 2 s long), the
+/// drift judged over the last second of 3 s: before about 2 s the roller is
+/// still forming and its toe moving upstream), the
 /// sequent depth is Bélanger's, and spray thrown against the open top does
 /// not stop the run. The full runs (cell 0.01 m, 10 s, F1 = 2, 3, 4) are in
 /// docs/VALIDATION.md.
 #[test]
 fn a_hydraulic_jump_keeps_its_place_and_sequent_depth() {
-    let r = run(&case("hydraulic-jump", &["mesh.cell=0.02", "time.end=2.0", "metrics.2.window=1.0"]));
+    let r = run(&case("hydraulic-jump", &["mesh.cell=0.02", "time.end=3.0", "metrics.2.window=1.0"]));
     let toe = r.metrics.iter().find(|m| m.name == "jump_toe").unwrap();
     let y2 = r.metrics.iter().filter(|m| m.name == "depth").nth(1).unwrap();
     println!(
-        "cell 0.02, t = 2 s: toe {:.3} m (drift {:+.3} m/s), y2 {:.5} m ({:+.2} %)",
+        "cell 0.02, t = 3 s: toe {:.3} m (drift {:+.3} m/s), y2 {:.5} m ({:+.2} %)",
         toe.value,
         toe.slope.unwrap_or(f64::NAN),
         y2.value,
         (y2.value / 0.094891 - 1.0) * 100.0
     );
-    assert!(r.failure.is_none() && (r.end_time - 2.0).abs() < 1e-9);
+    assert!(r.failure.is_none() && (r.end_time - 3.0).abs() < 1e-9);
     assert!(toe.value > 0.6 && toe.value < 1.8, "the jump left its place (formed at 1.2 m): toe at {}", toe.value);
     assert!(toe.slope.is_some_and(|v| v.abs() < 0.05), "toe drifts at {:?} m/s", toe.slope);
     assert!(y2.relative_error.unwrap() < 0.05, "sequent depth {} vs 0.0949", y2.value);
