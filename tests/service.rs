@@ -780,9 +780,12 @@ async fn dry_runs_wait_for_a_planning_slot_or_are_refused() {
         c.planning_wait = Duration::from_millis(1);
     })
     .await;
-    let c = server.client().await;
-    // A case whose plan takes a while (a fine 3D mesh), sent eight times at once.
-    let heavy = preset("dam-break", &["dimension=3", "mesh.cell=0.006"]);
+    let mut c = server.client().await;
+    // One plan first, so the burst below does not wait for the server's start.
+    c.validate_case(pb::ValidateCaseRequest { case: Some(quick()) }).await.unwrap();
+    // A case whose plan takes a while (a fine 3D mesh 0.1 m thick), sent
+    // eight times at once.
+    let heavy = preset("dam-break", &["dimension=3", "mesh.cell=0.006", "mesh.thickness=0.1"]);
     let mut calls = Vec::new();
     for _ in 0..8 {
         let mut c = c.clone();
