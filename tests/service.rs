@@ -389,6 +389,12 @@ async fn malformed_scenes_are_invalid_arguments() {
         (Some(structured(0.0, Some(0.01))), "mesh.cell"),
         (Some(structured(0.02, None)), "time"),
         (Some(structured(f64::NAN, Some(0.01))), "mesh.cell"),
+        // The absorbing outflow (issue 11).
+        (Some(overfall(&["outflow.0.pressure=hydrostatic_absorbing"])), "outflow[0].level"),
+        (Some(overfall(&["outflow.0.absorb_time=0"])), "outflow[0].absorb_time"),
+        (Some(overfall(&["outflow.0.mean_velocity=nan"])), "outflow[0].mean_velocity"),
+        (Some(overfall(&["outflow.0.mean_velocity=1e9"])), "outflow[0].mean_velocity"),
+        (Some(overfall(&["outflow.0.pressure=absorbent"])), "absorbent"),
         // Solids and friction (issue 12).
         (Some(weir(&["solids.0.polygon=[[0.8, 0.0], [1.3, 0.0]]"])), "solids[0].polygon"),
         (Some(weir(&["solids.0.polygon=[]"])), "solids[0].polygon"),

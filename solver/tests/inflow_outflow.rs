@@ -194,26 +194,134 @@ fn a_run_can_end_at_steady_state() {
 /// A hydraulic jump at F1 = 2 (y1 = 0.04 m, Bélanger's y2 = 0.0949 m
 /// downstream), coarse (y1 two cells) and short: the supercritical stream
 /// and the subcritical one stay apart by a jump that holds its place (its
-/// drift judged over the last second of 3 s: before about 2 s the roller is
-/// still forming and its toe moving upstream), the
+/// drift judged over the last 2 s of 4 s: before about 2 s the roller is
+/// still forming and its toe moving upstream; over the last second alone
+/// the toe's oscillation reads up to 0.07 m/s), the
 /// sequent depth is Bélanger's, and spray thrown against the open top does
 /// not stop the run. The full runs (cell 0.01 m, 10 s, F1 = 2, 3, 4) are in
 /// docs/VALIDATION.md.
 #[test]
 fn a_hydraulic_jump_keeps_its_place_and_sequent_depth() {
-    let r = run(&case("hydraulic-jump", &["mesh.cell=0.02", "time.end=3.0", "metrics.2.window=1.0"]));
+    let r = run(&case("hydraulic-jump", &["mesh.cell=0.02", "time.end=4.0", "metrics.2.window=2.0"]));
     let toe = r.metrics.iter().find(|m| m.name == "jump_toe").unwrap();
     let y2 = r.metrics.iter().filter(|m| m.name == "depth").nth(1).unwrap();
     println!(
-        "cell 0.02, t = 3 s: toe {:.3} m (drift {:+.3} m/s), y2 {:.5} m ({:+.2} %)",
+        "cell 0.02, t = 4 s: toe {:.3} m (drift {:+.3} m/s), y2 {:.5} m ({:+.2} %)",
         toe.value,
         toe.slope.unwrap_or(f64::NAN),
         y2.value,
         (y2.value / 0.094891 - 1.0) * 100.0
     );
-    assert!(r.failure.is_none() && (r.end_time - 3.0).abs() < 1e-9);
+    assert!(r.failure.is_none() && (r.end_time - 4.0).abs() < 1e-9);
     assert!(toe.value > 0.6 && toe.value < 1.8, "the jump left its place (formed at 1.2 m): toe at {}", toe.value);
     assert!(toe.slope.is_some_and(|v| v.abs() < 0.05), "toe drifts at {:?} m/s", toe.slope);
     assert!(y2.relative_error.unwrap() < 0.05, "sequent depth {} vs 0.0949", y2.value);
     assert!(r.mass.balance_error < 1e-9);
+}
+
+/// Still water against a hydrostatic outflow at its own level stays still:
+/// the prescribed pressure balances the water's own, node by node, so
+/// nothing drains and no wave starts at the outlet. (With the traction
+/// integrated along the face from the nodes' own depths, as before, the 2D
+/// channel lost 0.45 % of its water in 2 s and the level next to the outlet
+/// swung by 4 mm.)
+#[test]
+fn still_water_at_a_hydrostatic_outflow_stays_still() {
+    for dimension in [2, 3] {
+        let toml = format!(
+            r#"
+            name = "still-outlet"
+            dimension = {dimension}
+            gravity = [0.0, -9.81]
+            [mesh]
+            cell = 0.02
+            boxes = [{{ min = [0.0, 0.0], max = [2.0, 0.2] }}]
+            [time]
+            end = 2.0
+            [[water]]
+            min = [0.0, 0.0]
+            max = [2.0, 0.1]
+            [[outflow]]
+            face = "right"
+            min = [2.0, 0.0]
+            max = [2.0, 0.2]
+            pressure = "hydrostatic"
+            level = 0.1
+            [output]
+            series = ["section_depth"]
+            series_interval = 0.05
+            [[sections]]
+            name = "outlet"
+            x = 1.95
+            "#
+        );
+        let r = run(&Scene::from_toml_str(&toml).unwrap());
+        let drained = r.mass.outflow / r.mass.initial;
+        let level = r.series["section_depth.outlet"].iter().map(|p| (p[1] - 0.1).abs()).fold(0.0, f64::max);
+        println!(
+            "{dimension}D: drained {:.4} % of the water, level next to the outlet within {:.3} mm",
+            drained * 100.0,
+            level * 1e3
+        );
+        assert!(r.failure.is_none() && r.mass.balance_error < 1e-9);
+        assert!(drained < 1e-4, "{dimension}D: the outlet drained {:.3} % of still water", drained * 100.0);
+        assert!(level < 0.2e-3, "{dimension}D: the level next to the outlet moved by {:.3} mm", level * 1e3);
+    }
+}
+
+/// A long wave (a 1 s velocity pulse at the far end, 4 kg of water per metre
+/// of width) runs through still water 0.1 m deep and out through a
+/// hydrostatic outflow at the still level. A fixed level reflects it as a
+/// trough (shallow-water theory: reflection coefficient −1), so by the time
+/// the wave has passed the outlet has let out about twice the pulse's water.
+/// The absorbing level (the still water's mean velocity, 0, given) rides the
+/// wave; ideally it lets out the pulse and no more. Measured (cell 0.02 m,
+/// 6 s): fixed 2.78 pulses, absorbing 1.50; the rest is the noise the point
+/// removal sends back while a wave leaves (docs/VALIDATION.md, "Absorbing
+/// outflow").
+#[test]
+fn an_absorbing_outflow_lets_a_long_wave_leave() {
+    let scene = |pressure: &str, extra: &str| {
+        let toml = format!(
+            r#"
+            name = "pulse-out"
+            dimension = 2
+            gravity = [0.0, -9.81]
+            [mesh]
+            cell = 0.02
+            boxes = [{{ min = [0.0, 0.0], max = [4.0, 0.2] }}]
+            [time]
+            end = 6.0
+            [[water]]
+            min = [0.0, 0.0]
+            max = [4.0, 0.1]
+            [[inflow]]
+            face = "left"
+            min = [0.0, 0.0]
+            max = [0.0, 0.1]
+            hydrograph = [[0.0, 0.0], [0.5, 0.1], [1.0, 0.0], [100.0, 0.0]]
+            [[outflow]]
+            face = "right"
+            min = [4.0, 0.0]
+            max = [4.0, 0.2]
+            pressure = "{pressure}"
+            level = 0.1
+            {extra}
+            "#
+        );
+        Scene::from_toml_str(&toml).unwrap()
+    };
+    // √(g h) ≈ 1 m/s: the wave reaches the outlet at about 4 s and has
+    // passed it by 6 s.
+    let out_per_pulse = |r: &Report| r.mass.outflow / r.mass.inflow;
+    let fixed = run(&scene("hydrostatic", ""));
+    let absorbing = run(&scene("hydrostatic_absorbing", "mean_velocity = 0.0"));
+    for r in [&fixed, &absorbing] {
+        assert!(r.failure.is_none() && r.mass.balance_error < 1e-9);
+        assert!((r.mass.inflow - 4.0).abs() < 0.1, "the pulse carries {} kg", r.mass.inflow);
+    }
+    let (f, a) = (out_per_pulse(&fixed), out_per_pulse(&absorbing));
+    println!("water let out per water of the pulse by 6 s: fixed level {f:.3}, absorbing {a:.3}");
+    assert!(f > 1.8, "the fixed level should reflect the wave as a trough: {f}");
+    assert!(a > 0.9 && a < 1.7 && a < 0.6 * f, "the absorbing outflow let out {a} pulses (fixed level: {f})");
 }

@@ -148,6 +148,8 @@ pub fn to_toml(s: &pb::Scene) -> String {
         put_str(&mut t, "pressure", &o.pressure);
         put_opt(&mut t, "level", o.level);
         put_opt(&mut t, "follow_time", o.follow_time);
+        put_opt(&mut t, "absorb_time", o.absorb_time);
+        put_opt(&mut t, "mean_velocity", o.mean_velocity);
         t
     });
     root.insert("outflow".into(), tables(outflow.collect()));

@@ -137,7 +137,7 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
     let ns = simplices_per_cell(D);
     for out in &mut sim.bounds.outflows.clone() {
         let cell_volume = |c: usize| (0..ns).map(|s| ev_vol[c * ns + s]).sum();
-        out.apply_traction(mesh, &water, sim.g, dt, cell_volume, &mut force);
+        out.apply_traction(&water, sim.g, dt, cell_volume, (&m, &mv), &mut force);
     }
     // Bed friction, a force like the tractions.
     sim.bounds.friction.apply(nc, &m, &mv, &sim.held, &sim.solid_touching, &mut force, dt);

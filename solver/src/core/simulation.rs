@@ -362,12 +362,13 @@ impl<const D: usize> Simulation<D> {
     /// it leads to); inflow nodes follow the inflow history.
     #[inline(never)]
     fn nodal_acceleration(&mut self, t0: f64, t1: f64, dt: f64) {
-        let Simulation { geo, bounds, acc, grid, elems, water, .. } = self;
-        let (mesh, ns) = (&geo.mesh, simplices_per_cell(D));
+        let Simulation { bounds, acc, grid, elems, water, .. } = self;
+        let ns = simplices_per_cell(D);
         for out in &mut bounds.outflows {
             let ev = &elems.volume;
             let cell_volume = |c: usize| ev[c * ns..(c + 1) * ns].iter().sum();
-            out.apply_traction(mesh, water, self.g, dt, cell_volume, &mut acc[0].force);
+            let fields = (grid.mass.as_slice(), grid.momentum.as_slice());
+            out.apply_traction(water, self.g, dt, cell_volume, fields, &mut acc[0].force);
             // The traction acts on nodes of cells holding water: active nodes.
             acc[0].force_nodes = acc[0].force_nodes.union(grid.active);
         }

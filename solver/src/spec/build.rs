@@ -318,7 +318,9 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         .iter()
         .zip(&geometry.outflows)
         .map(|(s, layer)| {
-            let input = OutflowInput { pressure: s.pressure, level: s.level, follow_time: s.follow_time };
+            let (pressure, level) = (s.pressure, s.level);
+            let (follow_time, absorb_time, mean_velocity) = (s.follow_time, s.absorb_time, s.mean_velocity);
+            let input = OutflowInput { pressure, level, follow_time, absorb_time, mean_velocity };
             Outflow::new(&input, layer, mesh)
         })
         .collect();

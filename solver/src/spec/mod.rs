@@ -381,12 +381,21 @@ pub struct OutflowSpec {
     /// Prescribed pressure.
     #[serde(default = "default_outflow_pressure")]
     pub pressure: OutflowPressure,
-    /// Water level for `hydrostatic` (m), and the cap for `hydrostatic_following`.
+    /// Water level for `hydrostatic` and the mean level of `hydrostatic_absorbing`
+    /// (m), and the cap for `hydrostatic_following`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub level: Option<f64>,
     /// Time constant of the level filter of `hydrostatic_following` (s).
     #[serde(default = "default_follow_time")]
     pub follow_time: f64,
+    /// Time constant of the running mean velocity of `hydrostatic_absorbing`
+    /// (s): waves much shorter than it leave, slower changes see `level`.
+    #[serde(default = "default_absorb_time")]
+    pub absorb_time: f64,
+    /// The mean-state outward velocity of `hydrostatic_absorbing` (m/s, q /
+    /// level in a channel), held instead of the running mean.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_velocity: Option<f64>,
 }
 
 /// A vertical section x = const where depth and profiles are sampled.
@@ -534,6 +543,9 @@ fn default_outflow_pressure() -> OutflowPressure {
 }
 fn default_follow_time() -> f64 {
     0.02
+}
+fn default_absorb_time() -> f64 {
+    10.0
 }
 fn default_bins() -> usize {
     10

@@ -197,6 +197,10 @@ impl Scene {
                 }
             }
             positive(&format!("{f}.follow_time"), out.follow_time, 0.0, 1e3, "0 < follow_time (s)")?;
+            positive(&format!("{f}.absorb_time"), out.absorb_time, 0.0, 1e4, "0 < absorb_time (s)")?;
+            if let Some(v) = out.mean_velocity {
+                finite(&format!("{f}.mean_velocity"), v, -100.0, 100.0, "-100 to 100 (m/s)")?;
+            }
         }
         finite("boundary.solid_reach", self.boundary.solid_reach, 0.0, 3.0, "0 to 3 (cells)")?;
         if let Some(fr) = &self.boundary.friction {

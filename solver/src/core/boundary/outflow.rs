@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::core::geometry::Layer;
-use crate::core::mesh::{CellKind, GridMesh, Vector};
+use crate::core::mesh::{simplices_per_cell, CellKind, GridMesh, Vector};
 use crate::core::water::Water;
 
 /// Pressure prescribed at an outflow opening.
@@ -23,6 +23,16 @@ pub enum OutflowPressure {
     /// fills, the outlet pushes only as hard as the water that is there (no
     /// spurious bed pressure, paper §4); afterwards it acts as `hydrostatic`.
     HydrostaticFollowing,
+    /// Hydrostatic with a level that lets long surface waves leave instead of
+    /// reflecting them: the level moves with the depth-mean velocity u through
+    /// the opening so that the shallow-water invariant entering the domain,
+    /// u − 2√(g h), keeps its mean-state value ū − 2√(g h0), where h0 is
+    /// `level` above the opening's bottom and ū the running mean of u (time
+    /// constant `absorb_time`, or `mean_velocity` when the scene gives it). In
+    /// steady flow u = ū and the level is `level`; a wave arriving at the
+    /// outlet raises u and the level with it, as the wave would if the
+    /// channel went on.
+    HydrostaticAbsorbing,
 }
 
 /// What an outflow opening prescribes.
@@ -34,6 +44,25 @@ pub struct OutflowInput {
     pub level: Option<f64>,
     /// Time constant of the level filter of `hydrostatic_following` (s).
     pub follow_time: f64,
+    /// Time constant of the running mean velocity of `hydrostatic_absorbing` (s).
+    pub absorb_time: f64,
+    /// The mean-state outward velocity of `hydrostatic_absorbing` (m/s), held
+    /// instead of the running mean when given.
+    pub mean_velocity: Option<f64>,
+}
+
+/// One simplex next to an opening and one of its nodes on it: a pressure p
+/// in the simplex pushes that node outwards with p × `weight`.
+#[derive(Debug, Clone, Copy)]
+struct Share {
+    /// The domain cell holding the simplex (the traction acts while it is wet).
+    cell: usize,
+    /// Height of the simplex's centroid (m).
+    centroid: f64,
+    /// The node on the opening.
+    node: usize,
+    /// (∇N·n) V of the node in the simplex (m, or m² in 3D).
+    weight: f64,
 }
 
 /// A pressure-controlled opening that removes points.
@@ -51,12 +80,22 @@ pub struct Outflow<const D: usize> {
     latched: bool,
     /// Time constant of the level filter (s).
     follow_time: f64,
+    /// Running mean of the depth-mean outward velocity (m/s), for
+    /// `hydrostatic_absorbing`; `None` until water first reaches the opening.
+    mean_velocity: Option<f64>,
+    /// Time constant of that running mean (s).
+    absorb_time: f64,
+    /// True when the scene gives the mean velocity (it is then held).
+    mean_given: bool,
+    /// The nodes of the opening's faces, each once (for the mean velocity).
+    face_nodes: Vec<usize>,
     /// Outward unit normal of the domain at the opening.
     normal: Vector<D>,
     /// Boundary faces: (domain cell, face nodes, node count, level probe cell).
     faces: Vec<(usize, [usize; 1 << 3], usize, usize)>,
-    /// Face area (m², or m in 2D).
-    face_area: f64,
+    /// What each simplex next to the opening contributes to the outward
+    /// force on each of its nodes on the opening, per unit pressure.
+    shares: Vec<Share>,
     /// Lowest y of the opening (the bed for the following level).
     bed: f64,
     /// Width of the water column next to the outlet times its z extent.
@@ -80,6 +119,9 @@ pub struct OutflowState {
     mass_out: f64,
     removed: u64,
     active: bool,
+    /// Absent in checkpoints written before `hydrostatic_absorbing`.
+    #[serde(default)]
+    mean_velocity: Option<f64>,
 }
 
 impl<const D: usize> Outflow<D> {
@@ -92,6 +134,7 @@ impl<const D: usize> Outflow<D> {
             mass_out: self.mass_out,
             removed: self.removed,
             active: self.active,
+            mean_velocity: self.mean_velocity,
         }
     }
 
@@ -99,6 +142,7 @@ impl<const D: usize> Outflow<D> {
     pub fn restore(&mut self, s: &OutflowState) {
         (self.level, self.measured, self.latched) = (s.level, s.measured, s.latched);
         (self.mass_out, self.removed, self.active) = (s.mass_out, s.removed, s.active);
+        self.mean_velocity = s.mean_velocity;
     }
 }
 
@@ -109,7 +153,7 @@ impl<const D: usize> Outflow<D> {
         let a = face.axis();
         let mut normal = Vector::<D>::zeros();
         normal[a] = face.sign();
-        let mut faces = Vec::new();
+        let (mut faces, mut shares) = (Vec::new(), Vec::new());
         for &inner in &layer.inner {
             // Nodes of the face shared by the layer cell and its domain cell.
             let ijk = mesh.cell_coords(inner);
@@ -136,8 +180,23 @@ impl<const D: usize> Outflow<D> {
             up[a] -= face.sign() as i64;
             let probe = mesh.cell_index(up).filter(|&c| mesh.kind(c) == CellKind::Domain).unwrap_or(inner);
             faces.push((inner, nodes, count, probe));
+            // Every simplex of the domain cell with a node on the opening: the
+            // outward share (∇N·n) V of each such node.
+            let ns = simplices_per_cell(D);
+            for e in inner * ns..(inner + 1) * ns {
+                let (en, grads) = (mesh.element_nodes(e), mesh.element_grads(e));
+                let centroid = en[..=D].iter().map(|&n| mesh.node_position(n)[1]).sum::<f64>() / (D + 1) as f64;
+                for j in 0..=D {
+                    let weight = grads[j].dot(&normal) * mesh.element_volume();
+                    if nodes[..count].contains(&en[j]) && weight != 0.0 {
+                        shares.push(Share { cell: inner, centroid, node: en[j], weight });
+                    }
+                }
+            }
         }
-        let face_area = mesh.h.powi(D as i32 - 1);
+        let mut face_nodes: Vec<usize> = faces.iter().flat_map(|f| f.1[..f.2].to_vec()).collect();
+        face_nodes.sort_unstable();
+        face_nodes.dedup();
         let mut extent = 1.0;
         for d in 0..D {
             if d != 1 && d != a {
@@ -156,9 +215,13 @@ impl<const D: usize> Outflow<D> {
             measured: layer.lo[1],
             latched: false,
             follow_time: spec.follow_time,
+            mean_velocity: spec.mean_velocity,
+            absorb_time: spec.absorb_time,
+            mean_given: spec.mean_velocity.is_some(),
+            face_nodes,
             normal,
             faces,
-            face_area,
+            shares,
             bed: layer.lo[1],
             column_section,
             mass_out: 0.0,
@@ -168,14 +231,15 @@ impl<const D: usize> Outflow<D> {
     }
 
     /// Adds the outflow traction to the nodal forces. `cell_volume(c)` is the
-    /// point volume in domain cell `c` this step.
+    /// point volume in domain cell `c` this step; `mass` and `momentum` are the
+    /// mapped nodal fields (for the absorbing level).
     pub fn apply_traction(
         &mut self,
-        mesh: &GridMesh<D>,
         water: &Water,
         g: f64,
         dt: f64,
         cell_volume: impl Fn(usize) -> f64,
+        (mass, momentum): (&[f64], &[Vector<D>]),
         force: &mut [Vector<D>],
     ) {
         if self.pressure == OutflowPressure::Zero {
@@ -197,16 +261,65 @@ impl<const D: usize> Outflow<D> {
             }
             self.level = if self.latched { self.target } else { self.measured.min(self.target) };
         }
-        let share = self.face_area / (1usize << (D - 1)) as f64;
-        for face in &self.faces {
-            if cell_volume(face.0) <= 0.0 {
-                continue;
-            }
-            for &n in &face.1[..face.2] {
-                let y = mesh.node_position(n)[1];
-                let p = water.rho0 * g * (self.level - y).max(0.0);
-                force[n] -= self.normal * (p * share);
+        if self.pressure == OutflowPressure::HydrostaticAbsorbing {
+            let (m, p) =
+                self.face_nodes.iter().fold((0.0, 0.0), |(m, p), &n| (m + mass[n], p + momentum[n].dot(&self.normal)));
+            if m > 0.0 {
+                let u = p / m;
+                let mean = self.mean_velocity.get_or_insert(u);
+                if !self.mean_given {
+                    *mean += (dt / self.absorb_time).min(1.0) * (u - *mean);
+                }
+                self.level = absorbing_level(self.bed, self.target, u, *mean, g);
             }
         }
+        // The traction is the force that water at rest at the prescribed
+        // level would exert across the opening, element by element as the
+        // water inside pushes (one pressure per simplex, at its centroid), so
+        // that at rest at that level the two cancel node by node.
+        for s in &self.shares {
+            if cell_volume(s.cell) > 0.0 {
+                let p = water.rho0 * g * (self.level - s.centroid).max(0.0);
+                force[s.node] -= self.normal * (p * s.weight);
+            }
+        }
+    }
+}
+
+/// The level of `hydrostatic_absorbing`: the depth h at which the incoming
+/// shallow-water invariant u − 2√(g h) of the outward velocity `u` equals
+/// its mean-state value `mean` − 2√(g h0), with h0 = `target` − `bed`.
+pub fn absorbing_level(bed: f64, target: f64, u: f64, mean: f64, g: f64) -> f64 {
+    let c = ((g * (target - bed).max(0.0)).sqrt() + 0.5 * (u - mean)).max(0.0);
+    bed + c * c / g
+}
+
+#[cfg(test)]
+mod tests {
+    use super::absorbing_level;
+
+    /// A small long wave running out through the opening: its velocity and
+    /// elevation are related by u' = η' √(g/h0); the absorbing level is the
+    /// wave's own surface, so the boundary pushes back exactly as the water
+    /// beyond it would, and sends nothing back.
+    #[test]
+    fn the_absorbing_level_rides_an_outgoing_wave() {
+        let (g, h0, mean) = (9.81, 0.2, 0.5);
+        assert!((absorbing_level(0.0, h0, mean, mean, g) - h0).abs() < 1e-15);
+        for eta in [1e-4, -1e-4, 1e-3] {
+            let u = mean + eta * (g / h0).sqrt();
+            let level = absorbing_level(0.0, h0, u, mean, g);
+            // Second order in the wave's steepness.
+            assert!((level - (h0 + eta)).abs() < 2.0 * eta * eta / h0, "eta {eta}: level {level}");
+        }
+        // In a simple wave of the nonlinear shallow-water equations running
+        // out of the domain, u − 2√(g h) is the same everywhere: the level is
+        // the wave's depth exactly.
+        let h = 0.26;
+        let u = mean + 2.0 * ((g * h).sqrt() - (g * h0).sqrt());
+        assert!((absorbing_level(0.0, h0, u, mean, g) - h).abs() < 1e-12);
+        // The bed offsets the level; the depth never goes negative.
+        assert!((absorbing_level(1.0, 1.0 + h0, mean, mean, g) - (1.0 + h0)).abs() < 1e-12);
+        assert_eq!(absorbing_level(0.0, h0, mean - 10.0, mean, g), 0.0);
     }
 }
