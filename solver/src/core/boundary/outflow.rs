@@ -194,7 +194,7 @@ impl<const D: usize> Outflow<D> {
                 }
             }
         }
-        let mut face_nodes: Vec<usize> = faces.iter().flat_map(|f| f.1[..f.2].to_vec()).collect();
+        let mut face_nodes: Vec<usize> = faces.iter().flat_map(|f| f.1[..f.2].iter().copied()).collect();
         face_nodes.sort_unstable();
         face_nodes.dedup();
         let mut extent = 1.0;
