@@ -18,6 +18,9 @@ use mpflow::server::proto::simulations_client::SimulationsClient;
 use mpflow::server::proto::{self as pb, job_event::Event, JobState};
 use mpflow::server::store::{Database, Store};
 use tonic::transport::Channel;
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
+use tonic_health::pb::HealthCheckRequest;
 
 type Client = SimulationsClient<Channel>;
 
@@ -26,6 +29,7 @@ struct Node {
     id: String,
     child: std::process::Child,
     addr: SocketAddr,
+    log: std::path::PathBuf,
 }
 
 impl Node {
@@ -36,7 +40,8 @@ impl Node {
     /// A server with more flags.
     fn spawn_with(id: &str, db: &str, dir: &Path, extra: &[&str]) -> Node {
         let addr = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
-        let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join(format!("{id}.log"))).unwrap();
+        let log_path = dir.join(format!("{id}.log"));
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).unwrap();
         let child = std::process::Command::new(env!("CARGO_BIN_EXE_mpflow"))
             .args(["serve", "--listen", &addr.to_string(), "--threads", "1", "--lease-seconds", "2"])
             .args(["--server-id", id, "--db", db, "--progress-interval-ms", "100"])
@@ -48,19 +53,37 @@ impl Node {
             .stderr(log)
             .spawn()
             .unwrap();
-        Node { id: id.into(), child, addr }
+        Node { id: id.into(), child, addr, log: log_path }
     }
 
+    /// A client, once the server reports SERVING on its health service.
+    /// (The port accepts connections as soon as it is bound, before the
+    /// database is open, so a connection alone does not say the server is up.)
     async fn client(&mut self) -> Client {
         let deadline = Instant::now() + Duration::from_secs(30);
+        let url = format!("http://{}", self.addr);
         loop {
-            match SimulationsClient::connect(format!("http://{}", self.addr)).await {
-                Ok(c) => return c,
-                Err(e) if Instant::now() > deadline => {
-                    panic!("cannot connect to {}: {e}; exit status {:?}", self.id, self.child.try_wait())
-                }
-                Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
+            let serving = async {
+                let channel = Channel::from_shared(url.clone()).ok()?.connect().await.ok()?;
+                let mut health = HealthClient::new(channel);
+                let check = health.check(HealthCheckRequest { service: "mpflow.v1.Simulations".into() }).await.ok()?;
+                (check.into_inner().status() == ServingStatus::Serving).then_some(())?;
+                SimulationsClient::connect(url.clone()).await.ok()
+            };
+            if let Some(c) = serving.await {
+                return c;
             }
+            if Instant::now() > deadline || self.child.try_wait().ok().flatten().is_some() {
+                let log = std::fs::read_to_string(&self.log).unwrap_or_default();
+                let tail: Vec<_> = log.lines().rev().take(20).collect();
+                panic!(
+                    "server {} is not serving; exit status {:?}; the end of its log:\n{}",
+                    self.id,
+                    self.child.try_wait(),
+                    tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
         }
     }
 

@@ -835,4 +835,26 @@ pub(crate) mod tests {
         assert_eq!(s.get(2).await.unwrap().unwrap().state, State::Queued);
         s.close().await;
     }
+
+    /// Servers started together on a new file all open it: the first
+    /// connections race to create the file and switch it to WAL, and SQLite
+    /// answers that switch with "database is locked" without waiting on the
+    /// busy timeout (`tests/cluster.rs` saw a server exit at start-up so).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+    async fn servers_starting_at_once_on_a_new_sqlite_file_all_open_it() {
+        for round in 0..20 {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("shared.db");
+            let opens: Vec<_> = (0..6)
+                .map(|_| {
+                    let path = path.clone();
+                    tokio::spawn(async move { Store::open(&Database::Sqlite(path)).await })
+                })
+                .collect();
+            for open in opens {
+                let s = open.await.unwrap().unwrap_or_else(|e| panic!("round {round}: {e}"));
+                s.close().await;
+            }
+        }
+    }
 }

@@ -44,16 +44,31 @@ impl Sqlite {
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10));
-        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
+        // Servers started together on a new file race to create it and to
+        // switch it to WAL, and SQLite answers that switch with SQLITE_BUSY
+        // without calling the busy handler: the loser retries (within about
+        // the busy timeout: 8 s in all) instead of exiting at start-up.
+        let mut tries = 0;
+        let pool = loop {
+            match SqlitePoolOptions::new().max_connections(4).connect_with(options.clone()).await {
+                Ok(pool) => break pool,
+                Err(e) if is_busy(&e) && tries < 25 => {
+                    tries += 1;
+                    tracing::debug!("opening {} (another server is creating it): {e}; retrying", path.display());
+                    tokio::time::sleep(Duration::from_millis(25 * tries)).await;
+                }
+                Err(e) => return Err(e.into()),
+            }
+        };
         // sqlx takes no lock around SQLite migrations: two servers starting
         // at once on a new file both try to apply them, and the later one's
         // fails ("table jobs already exists") and rolls back. Its retry then
         // finds them applied (and checks their checksums).
-        let mut tries = 0;
+        tries = 0;
         loop {
             match sqlx::migrate!("./migrations/sqlite").run(&pool).await {
                 Ok(()) => break,
-                Err(e @ (MigrateError::Execute(_) | MigrateError::ExecuteMigration(..))) if tries < 5 => {
+                Err(e @ (MigrateError::Execute(_) | MigrateError::ExecuteMigration(..))) if tries < 10 => {
                     tries += 1;
                     tracing::debug!("migrating {} (another server may be at it): {e}; retrying", path.display());
                     tokio::time::sleep(Duration::from_millis(100 * tries)).await;
@@ -345,4 +360,11 @@ impl Sqlite {
         .fetch_all(&self.pool)
         .await?)
     }
+}
+
+/// SQLITE_BUSY or SQLITE_LOCKED, in any of their extended forms: another
+/// connection holds the lock, and trying again later may succeed.
+fn is_busy(e: &sqlx::Error) -> bool {
+    let code = e.as_database_error().and_then(|d| d.code()).and_then(|c| c.parse::<i32>().ok());
+    matches!(code.map(|c| c & 0xff), Some(5 | 6))
 }
