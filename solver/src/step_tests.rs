@@ -1,6 +1,7 @@
 //! Whole-step checks on shipped scenes: the fast step against plain
 //! recomputations of what it fuses.
 
+use crate::core::boundary::OutflowPressure;
 use crate::core::fields::{Accum, Elements, Grid};
 use crate::core::locations::Locations;
 use crate::core::mapping::{map_to_grid, reduce_mapping};
@@ -241,4 +242,27 @@ fn fast_step_matches_the_reference_step_with_solids_2d() {
 #[test]
 fn fast_step_matches_the_reference_step_with_solids_3d() {
     dyke_matches_reference::<3>(100);
+}
+
+/// The column next to an opening is integrated as filled only where the
+/// opening prescribes a pressure: in the shipped jump the hydrostatic outlet
+/// on the right, not the zero-pressure top (a free outfall, where a partly
+/// filled element is free surface; weighting a sliver of falling water with
+/// the whole element volume stopped the weir and dyke cases at 10–13 s).
+#[test]
+fn only_openings_that_prescribe_a_pressure_integrate_their_column_as_filled() {
+    let mut scene = Scene::from_toml_str(include_str!("../../cases/hydraulic-jump.toml")).unwrap();
+    scene.mesh.cell = 0.05;
+    let sim = Simulation::<2>::from_scene(&scene).unwrap();
+    let ns = crate::core::mesh::simplices_per_cell(2);
+    let outflows = &sim.boundaries().outflows;
+    let layers = &sim.geometry().outflows;
+    let kinds: Vec<_> = outflows.iter().map(|o| o.pressure).collect();
+    assert_eq!(kinds, [OutflowPressure::Hydrostatic, OutflowPressure::Zero]);
+    let marked = |i: usize| layers[i].inner.iter().filter(|&&c| sim.outlet[c * ns]).count();
+    // The top's corner cell is the right outlet's too.
+    let corner = layers[1].inner.iter().filter(|c| layers[0].inner.contains(c)).count();
+    assert!(!layers[0].inner.is_empty() && layers[1].inner.len() > corner);
+    assert_eq!(marked(0), layers[0].inner.len());
+    assert_eq!(marked(1), corner);
 }

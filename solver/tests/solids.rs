@@ -112,9 +112,12 @@ const STEADY: [&str; 2] = ["time.steady={ window = 1.0, tolerance = 0.01 }", "ti
 
 /// Broad-crested weir, frictionless, at the shipped cell (0.01 m) and at
 /// steady state: the energy head upstream over the crest is H = 1.5 y_c
-/// within 2 % at two discharges (about 2 and 3 min each on one core). At
+/// within 2 % at two discharges (about 1 and 2 min each on one core). At
 /// 0.02 m (y_c three cells) H comes out 19 % high, so there is no coarse
-/// variant in the default run.
+/// variant in the default run. Measured with free-surface outfall columns
+/// (docs/VALIDATION.md, "Structures"): q = 0.05 +0.50 %, q = 0.03 **+2.05 %**,
+/// which misses; readings of H move by about ±1.5 % with the window, as
+/// clumps of points on the bed pass the section.
 #[test]
 #[ignore]
 fn broad_crested_weir_head_is_one_and_a_half_critical_depths() {
@@ -147,7 +150,7 @@ fn overfall_with_a_polygon_drop_at_cell_001() {
 
 /// Broad-crested weir, frictionless, steady, cell 0.01 m: the depth over
 /// the middle of the crest (x 0.95–1.15 m) against y_c within 3 %. This is
-/// the issue's target; it is not met (0.89 y_c at q = 0.05, 0.84 y_c at
+/// the issue's target; it is not met (0.88 y_c at q = 0.05, 0.84 y_c at
 /// q = 0.03): the frictionless stream passes y_c 0.1–0.15 m into the crest
 /// and is supercritical over its middle (docs/VALIDATION.md, "Structures (issue 12)").
 #[test]

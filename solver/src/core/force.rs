@@ -5,9 +5,9 @@
 //! in the weight and the stress used:
 //!
 //! * **filled** element (point volume ≥ `fill_threshold` × element volume,
-//!   or any water at all in an element next to an outflow opening, whose
-//!   missing volume has left through the boundary rather than being a free
-//!   surface): one Gauss point with the element volume and the
+//!   or any water at all in an element next to an opening that prescribes a
+//!   pressure, not a zero-pressure outfall, whose missing volume has left
+//!   through the boundary rather than being a free surface): one Gauss point with the element volume and the
 //!   volume-averaged point stress — the finite element integral of the continuum;
 //! * **partly filled** element (the free surface): the points themselves,
 //!   `Σ σ_p V_p`, so an element that is half empty carries half the force.
@@ -55,7 +55,8 @@ impl IntegrationRule {
 /// rule's threshold, or when it is not at the free surface — every node's
 /// fill ratio (mapped point volume over the node's share of element volume)
 /// is at least `fills.surface` — or when it lies next to an outflow opening
-/// (`outlet`) and holds more than spray. The surface test is Anura3D's: only elements that hold
+/// that prescribes a pressure (`outlet`) and holds more than spray. The
+/// surface test is Anura3D's: only elements that hold
 /// free-surface points are integrated at the points, so the count of points
 /// an interior element happens to hold as the point lattice crosses the grid
 /// does not switch its integration. Filled elements are Gauss-integrated,

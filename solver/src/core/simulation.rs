@@ -5,7 +5,7 @@
 //! What a run does around the steps (when to sample, what to record, the
 //! report) is not here: see [`crate::run`].
 
-use crate::core::boundary::Boundaries;
+use crate::core::boundary::{Boundaries, OutflowPressure};
 use crate::core::fields::{Accum, Elements, Grid};
 use crate::core::force::{
     classify, classify_cut, cut_element_correction, internal_force, nearly_empty, Fills, IntegrationRule,
@@ -90,7 +90,7 @@ pub struct Simulation<const D: usize> {
     pub(crate) g: f64,
     pub(crate) options: Options,
     pub(crate) rule: IntegrationRule,
-    /// Elements next to an outflow opening (see [`classify`]).
+    /// Elements next to an outflow opening that prescribes a pressure (see [`classify`]).
     pub(crate) outlet: Vec<bool>,
     stepper: TimeStepper,
     pub(crate) bounds: Boundaries<D>,
@@ -142,7 +142,16 @@ impl<const D: usize> Simulation<D> {
         let (nodes, slots, ns) = (mesh.node_count(), mesh.element_slots(), simplices_per_cell(D));
         let solid_nodes = bounds.solids.nodes.len();
         let mut outlet = vec![false; slots];
-        for layer in &geo.outflows {
+        // The column next to an opening that prescribes a pressure is
+        // integrated as filled (its missing water left through the boundary).
+        // Next to a zero-pressure opening, a free outfall, a partly filled
+        // element is free surface, as anywhere else: weighting it with the
+        // whole element volume pushed nodes holding a sliver of a falling
+        // nappe at up to 10⁶ m/s² and stopped the weir and dyke cases.
+        for (layer, out) in geo.outflows.iter().zip(&bounds.outflows) {
+            if out.pressure == OutflowPressure::Zero {
+                continue;
+            }
             for &c in &layer.inner {
                 outlet[c * ns..(c + 1) * ns].fill(true);
             }
