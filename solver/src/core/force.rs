@@ -7,8 +7,9 @@
 //! * **filled** element (point volume ≥ `fill_threshold` × element volume,
 //!   or any water at all in an element next to an opening that prescribes a
 //!   pressure, not a zero-pressure outfall, whose missing volume has left
-//!   through the boundary rather than being a free surface): one Gauss point with the element volume and the
-//!   volume-averaged point stress — the finite element integral of the continuum;
+//!   through the boundary rather than being a free surface): one Gauss point
+//!   with the element volume and the volume-averaged point stress — the
+//!   finite element integral of the continuum;
 //! * **partly filled** element (the free surface): the points themselves,
 //!   `Σ σ_p V_p`, so an element that is half empty carries half the force.
 //!
