@@ -282,7 +282,8 @@ pub(crate) enum Destination {
 
 /// Where a point that moved from `old` to `x` ends up; a point that cut a
 /// re-entrant corner into an absent cell is moved back along the axes that
-/// took it out, onto the face of the cell it came from.
+/// took it out, onto the face of the cell it came from (along every axis
+/// when it cut the corner diagonally).
 pub(crate) fn destination<const D: usize>(mesh: &GridMesh<D>, old: &Vector<D>, x: &mut Vector<D>) -> Destination {
     let kind = |p: &Vector<D>| mesh.cell_of(p).map_or(CellKind::Absent, |c| mesh.kind(c));
     match kind(x) {
@@ -298,6 +299,17 @@ pub(crate) fn destination<const D: usize>(mesh: &GridMesh<D>, old: &Vector<D>, x
         if !kind(&probe).present() {
             let lo = mesh.origin[d] + ((old[d] - mesh.origin[d]) / h).floor() * h;
             let eps = 1e-9 * h;
+            fixed[d] = fixed[d].clamp(lo + eps, lo + h - eps);
+        }
+    }
+    if !kind(&fixed).present() {
+        // It cut the corner diagonally: each axis alone leads to a present
+        // cell, both together to an absent one (at a solid's vertex on a
+        // grid node, or where two walls meet at a node). Back into the cell
+        // it came from, which is present.
+        let eps = 1e-9 * h;
+        for d in 0..D {
+            let lo = mesh.origin[d] + ((old[d] - mesh.origin[d]) / h).floor() * h;
             fixed[d] = fixed[d].clamp(lo + eps, lo + h - eps);
         }
     }
@@ -328,6 +340,25 @@ mod tests {
             }
         }
         m
+    }
+
+    /// At the re-entrant corner of the L (node (2, 1), cell (1, 0) absent):
+    /// a point that crosses one face is put back across it; one that cuts
+    /// the corner diagonally (each axis alone stays in the domain) goes back
+    /// into its own cell. Before, the diagonal one was counted as having
+    /// left the mesh, and stopped the run (the weir with a chamfered crest).
+    #[test]
+    fn a_point_that_cuts_a_corner_is_put_back() {
+        let m = l_shape();
+        let v = |x: f64, y: f64| Vector::<2>::new(x, y);
+        let mut x = v(1.5, 0.8);
+        assert_eq!(destination(&m, &v(1.5, 1.2), &mut x), Destination::Projected);
+        assert!((x - v(1.5, 1.0)).norm() < 1e-8, "{x:?}");
+        let mut x = v(1.95, 0.95);
+        assert_eq!(destination(&m, &v(2.05, 1.05), &mut x), Destination::Projected);
+        assert!((x - v(2.0, 1.0)).norm() < 1e-8 && x[0] > 2.0 && x[1] > 1.0, "{x:?}");
+        let mut x = v(2.5, 1.5);
+        assert_eq!(destination(&m, &v(2.4, 1.4), &mut x), Destination::Stay);
     }
 
     #[test]
