@@ -427,6 +427,7 @@ async fn malformed_scenes_are_invalid_arguments() {
         (Some(weir(&["boundary.friction={ roughness = 0.0 }"])), "boundary.friction.roughness"),
         (Some(weir(&["boundary.friction={ manning = 5.0 }"])), "boundary.friction.manning"),
         (Some(weir(&["boundary.solid_reach=-1"])), "boundary.solid_reach"),
+        (Some(weir(&["particles.shifting=1.5"])), "particles.shifting"),
         (Some(weir(&["boundary.solid_method=\"voxels\""])), "boundary.solid_method"),
         (Some(weir(&["inflow.0.discharge=-0.05"])), "inflow[0].discharge"),
         (Some(weir(&["inflow.0.velocity=1.0"])), "inflow[0].discharge"),

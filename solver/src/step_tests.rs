@@ -150,6 +150,7 @@ fn fast_step_matches_reference<const D: usize>(
         seen.detached += ev.detached;
         seen.removed += ev.removed;
         seen.created += ev.created;
+        seen.shifted += ev.shifted;
         sorted += ev.sorted as usize;
     }
     println!("{}, {D}D, {steps} steps: largest differences {worst:?}; {seen:?}, {sorted} sorts", scene.name);
@@ -265,4 +266,77 @@ fn only_openings_that_prescribe_a_pressure_integrate_their_column_as_filled() {
     assert!(!layers[0].inner.is_empty() && layers[1].inner.len() > corner);
     assert_eq!(marked(0), layers[0].inner.len());
     assert_eq!(marked(1), corner);
+}
+
+/// Point shifting in the fast step against the reference step: the free
+/// overfall (inflow, outflows, brink corner) and the dyke (solid walls,
+/// points put back on the slope), with overfilled nodes in both.
+#[test]
+fn fast_step_matches_the_reference_step_with_point_shifting() {
+    let mut scene = coarse_overfall();
+    scene.particles.shifting = Some(0.1);
+    let removed = |sim: &Simulation<2>| sim.boundaries().outflows.iter().map(|o| o.removed).sum::<u64>();
+    let (seen, _) = fast_step_matches_reference::<2>(&scene, |sim| removed(sim) > 0, 300);
+    assert!(seen.shifted > 0, "no point was shifted: {seen:?}");
+    let mut scene = coarse_dyke();
+    scene.particles.shifting = Some(0.1);
+    let (seen, _) = fast_step_matches_reference::<2>(&scene, |sim| removed(sim) > 0, 600);
+    assert!(seen.shifted > 0, "no point was shifted on the dyke: {seen:?}");
+}
+
+/// Still water 0.1 m deep with a clump of 40 extra points on its bed, all
+/// within 2 mm (a cell of 0.01 m holds 8 points). The pressure does not see
+/// the clump (its points keep ρ0); point shifting spreads it, mass kept.
+/// Without the clump, shifting leaves still water where it is (its fill is
+/// one up to its slight compression: 3e-9 m of difference after 0.3 s).
+#[test]
+fn a_clump_of_points_on_the_bed_spreads_under_point_shifting() {
+    let scene = |shifting: f64| {
+        let mut s = Scene::from_toml_str(
+            r#"
+            name = "clump"
+            [mesh]
+            cell = 0.01
+            boxes = [{ min = [0.0, 0.0], max = [0.2, 0.15] }]
+            [time]
+            end = 1.0
+            [[water]]
+            min = [0.0, 0.0]
+            max = [0.2, 0.1]
+            "#,
+        )
+        .unwrap();
+        s.particles.shifting = Some(shifting);
+        s
+    };
+    let box_count = |sim: &Simulation<2>| {
+        let x = &sim.particles().x;
+        x.iter().filter(|p| (0.1..0.102).contains(&p[0]) && (0.0..0.002).contains(&p[1])).count()
+    };
+    let run = |shifting: f64, clump: bool| {
+        let mut sim = Simulation::<2>::from_scene(&scene(shifting)).unwrap();
+        let (m, rho) = (sim.particles.mass[0], sim.particles.density[0]);
+        for k in 0..40 * clump as usize {
+            let at = Vector::<2>::new(0.1 + 0.0019 * (k % 8) as f64 / 8.0 + 1e-4, 0.0019 * (k / 8) as f64 / 5.0 + 1e-4);
+            sim.particles.push(at, Vector::zeros(), m, rho);
+        }
+        sim.mapped = false;
+        let (mass, points) = (sim.particles().total_mass(), sim.particles().len());
+        while sim.time() < 0.3 {
+            sim.step().unwrap();
+        }
+        assert_eq!(sim.particles().len(), points);
+        assert!((sim.particles().total_mass() - mass).abs() < 1e-12 * mass);
+        (box_count(&sim), sim)
+    };
+    let (off, _) = run(0.0, true);
+    let (on, _) = run(0.1, true);
+    println!("points left in the clump's 2 mm box after 0.3 s: {off} without, {on} with shifting (40 seeded)");
+    assert!(off >= 30, "without shifting the clump should stay ({off} points left)");
+    assert!(on <= 8, "the clump did not spread under shifting ({on} points left)");
+    let (_, still) = run(0.0, false);
+    let (_, shifted) = run(0.1, false);
+    let d = point_differences(still.particles(), shifted.particles()).expect("same points");
+    println!("still water, with against without shifting: {d:?}");
+    assert!(d[0] < 1e-7, "shifting moved still water by {} m (1e-5 of a cell allowed)", d[0]);
 }

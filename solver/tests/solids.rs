@@ -106,18 +106,31 @@ fn trapezoid_at_rest() {
     }
 }
 
-/// Steady-state settings for the structure cases: the run ends once the
-/// outflow matches the inflow and the windowed metrics stop drifting.
-const STEADY: [&str; 2] = ["time.steady={ window = 1.0, tolerance = 0.01 }", "time.end=12"];
+/// Run length for the structure cases' steady state: 20 s, read over the
+/// last second. The weir's pool is stationary from about 5 s on (with point
+/// shifting); a steady test at 1 % fires at 3.5–5.3 s while the head is
+/// still rising (+0.86 % then, +5.5 % once stationary), and one at 0.2 %
+/// never fires (the pool seiches by ±1 mm), so the tests check the outflow
+/// against the inflow themselves.
+const STEADY: [&str; 1] = ["time.end=20"];
+
+/// The report's outflow rate over the last window, relative to the inflow.
+fn outflow_error(r: &Report) -> f64 {
+    let m = r.metrics.iter().find(|m| m.name == "outflow_rate").expect("outflow_rate metric");
+    (m.value - m.reference.expect("outflow_rate reference")) / m.reference.unwrap()
+}
 
 /// Broad-crested weir, frictionless, at the shipped cell (0.01 m) and at
 /// steady state: the energy head upstream over the crest is H = 1.5 y_c
-/// within 2 % at two discharges (about 1 and 2 min each on one core). At
+/// within 2 % at two discharges (about 3 min each on one core). At
 /// 0.02 m (y_c three cells) H comes out 19 % high, so there is no coarse
-/// variant in the default run. Measured with free-surface outfall columns
-/// (docs/VALIDATION.md, "Structures"): q = 0.05 +0.50 %, q = 0.03 **+2.05 %**,
-/// which misses; readings of H move by about ±1.5 % with the window, as
-/// clumps of points on the bed pass the section.
+/// variant in the default run. Measured with point shifting, the default
+/// for solids (docs/VALIDATION.md, "Structures"), over 19–20 s: see the
+/// table there; both discharges miss (+5–6 %). Without shifting the runs
+/// never become steady (clumps of points on the bed grow), and readings
+/// taken at 3–8 s (+0.5 %, +2.05 %) were transients with the outflow still
+/// below the inflow; at cell 0.005 m H reads +11.8 % without shifting and
+/// +14.1 % with, so the excess grows with refinement.
 #[test]
 #[ignore]
 fn broad_crested_weir_head_is_one_and_a_half_critical_depths() {
@@ -126,9 +139,9 @@ fn broad_crested_weir_head_is_one_and_a_half_critical_depths() {
         let mut o = vec![dq.as_str(), dyc.as_str()];
         o.extend(STEADY);
         let r = run(&case("broad-crested-weir", &o));
-        let h = metric(&r, "head_over_crest");
-        println!("q = {q}: H = {h:.5} m, 1.5 y_c = {:.5} m, steady at {:?} s", 1.5 * yc, r.steady_at);
-        assert!(r.steady_at.is_some(), "q = {q}: not steady");
+        let (h, e) = (metric(&r, "head_over_crest"), outflow_error(&r));
+        println!("q = {q}: H = {h:.5} m, 1.5 y_c = {:.5} m, outflow {:+.2} % of the inflow", 1.5 * yc, 100.0 * e);
+        assert!(e.abs() < 0.01, "q = {q}: not steady, outflow {e:+.4} of the inflow");
         assert!((h - 1.5 * yc).abs() <= 0.02 * 1.5 * yc, "q = {q}: {h}");
     }
 }
@@ -150,9 +163,10 @@ fn overfall_with_a_polygon_drop_at_cell_001() {
 
 /// Broad-crested weir, frictionless, steady, cell 0.01 m: the depth over
 /// the middle of the crest (x 0.95–1.15 m) against y_c within 3 %. This is
-/// the issue's target; it is not met (0.88 y_c at q = 0.05, 0.84 y_c at
-/// q = 0.03): the frictionless stream passes y_c 0.1–0.15 m into the crest
-/// and is supercritical over its middle (docs/VALIDATION.md, "Structures (issue 12)").
+/// the issue's target; it is not met (0.93 y_c at both discharges over
+/// 19–20 s with point shifting): the frictionless stream passes y_c into
+/// the crest and is supercritical over its middle (docs/VALIDATION.md,
+/// "Structures (issue 12)").
 #[test]
 #[ignore]
 fn broad_crested_weir_depth_on_the_crest_is_critical() {
@@ -160,7 +174,9 @@ fn broad_crested_weir_depth_on_the_crest_is_critical() {
         let (dq, dyc) = (format!("inflow.0.discharge={q}"), format!("output.critical_depth={yc}"));
         let mut o = vec![dq.as_str(), dyc.as_str()];
         o.extend(STEADY);
-        let y = metric(&run(&case("broad-crested-weir", &o)), "depth");
+        let r = run(&case("broad-crested-weir", &o));
+        assert!(outflow_error(&r).abs() < 0.01, "q = {q}: not steady");
+        let y = metric(&r, "depth");
         println!("q = {q}: depth on the crest {y:.5} m, y_c = {yc:.5} m");
         assert!((y - yc).abs() <= 0.03 * yc, "q = {q}: {y}");
     }

@@ -73,9 +73,12 @@ pub fn to_toml(s: &pb::Scene) -> String {
         put_opt(&mut t, "free_surface_fill", m.free_surface_fill);
         root.insert("material".into(), Value::Table(t));
     }
-    if s.particles_per_element != 0 {
+    if s.particles_per_element != 0 || s.particle_shifting.is_some() {
         let mut t = Table::new();
-        t.insert("per_element".into(), Value::Integer(s.particles_per_element as i64));
+        if s.particles_per_element != 0 {
+            t.insert("per_element".into(), Value::Integer(s.particles_per_element as i64));
+        }
+        put_opt(&mut t, "shifting", s.particle_shifting);
         root.insert("particles".into(), Value::Table(t));
     }
     if let Some(tm) = &s.time {
@@ -248,5 +251,11 @@ mod tests {
         assert_eq!(scene.solids[0].friction.as_ref().unwrap().manning, Some(0.02));
         assert_eq!(scene.boundary.friction.as_ref().unwrap().manning, Some(0.012));
         assert_eq!(scene.inflow[0].discharge, Some(0.05));
+        // Unset, point shifting takes the default of a scene with solids.
+        assert_eq!(scene.shifting(), mpflow_solver::spec::DEFAULT_SHIFTING);
+        let msg = pb::Scene { particle_shifting: Some(0.0), ..msg };
+        let scene = mpflow_solver::Scene::from_toml_str(&to_toml(&msg)).unwrap();
+        assert_eq!((scene.particles.shifting, scene.particles.per_element), (Some(0.0), 4));
+        assert_eq!(scene.shifting(), 0.0);
     }
 }

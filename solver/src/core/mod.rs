@@ -10,6 +10,7 @@
 //! | [`remap`] | the updated momentum from the points' consistent mass matrix |
 //! | [`strain`] | strain increments, their smoothing, element densities |
 //! | [`point_pass`] | the one pass over the points |
+//! | [`shifting`] | point shifting: points move away from where they crowd |
 //! | [`monitor`] | the stability monitor |
 //! | [`boundary`] | walls, inflow and outflow openings |
 //! | [`water`] | the fluid's rules: equation of state, cavitation, free surface, viscous stress |
@@ -37,6 +38,7 @@ pub mod particles;
 pub mod point_pass;
 pub mod remap;
 pub mod seeding;
+pub mod shifting;
 pub mod simulation;
 pub mod solids;
 pub mod state;

@@ -105,6 +105,9 @@ pub struct PointPassInputs<'a, const D: usize> {
     pub free_surface_fill: f64,
     /// The solids' walls, if there are solids: points that entered one are put back on it.
     pub solids: Option<&'a SolidWalls<D>>,
+    /// Point shifting, if on: the shift of the points of each element
+    /// ([`crate::core::shifting::element_shifts`]).
+    pub shifting: Option<&'a [Vector<D>]>,
     /// Time step.
     pub dt: f64,
 }
@@ -134,6 +137,9 @@ pub fn point_pass<const D: usize>(
     covers(&elems.detached, ne, "detached elements");
     covers(&elems.compression, ne, "element compression");
     covers(&elems.smoothed_density, ne, "smoothed densities");
+    if let Some(shifts) = inp.shifting {
+        covers(shifts, ne, "element shifts");
+    }
     flags.clear();
     flags.resize(n, 0);
     let k = acc.len();
@@ -237,8 +243,8 @@ struct Block<'a, const D: usize> {
 ///
 /// # Safety
 /// Every entry of `b.elem` is an element of `inp.mesh`, and `inp.velocity`,
-/// `inp.accel`, `inp.node_volume`, `inp.full_volume` and the element fields
-/// of `inp.elems` cover the mesh's nodes and element slots.
+/// `inp.accel`, `inp.node_volume`, `inp.full_volume`, the element fields
+/// of `inp.elems` and `inp.shifting` cover the mesh's nodes and element slots.
 #[inline(always)]
 unsafe fn move_block<const D: usize>(inp: &PointPassInputs<'_, D>, b: Block<'_, D>, st: &mut PassStats) -> bool {
     let (mesh, water, elems) = (inp.mesh, inp.water, inp.elems);
@@ -277,7 +283,11 @@ unsafe fn move_block<const D: usize>(inp: &PointPassInputs<'_, D>, b: Block<'_, 
         } else {
             *v += an * dt;
         }
-        let to = *x + vn * dt;
+        let mut to = *x + vn * dt;
+        if let Some(shifts) = inp.shifting {
+            // SAFETY: `e` is an element of `mesh`, which the shifts cover (the contract).
+            to += unsafe { *at(shifts, e) };
+        }
 
         let mut r = if smooth_pressure && filled {
             // SAFETY: `e` is an element of `mesh`, see above.
@@ -374,10 +384,14 @@ fn settle_block<const D: usize>(
         }
         // The step `move_block` made, again (the same operations, so the same
         // value). The element is looked up with a check: this path is rare.
-        let nodes = mesh.element_nodes(*le as usize);
+        let e = *le as usize;
+        let nodes = mesh.element_nodes(e);
         // SAFETY: the nodes of an element of `mesh`, which the velocities cover (asserted above).
         let vn = unsafe { gather(inp.velocity, &nodes, lw) };
         let mut to = *x + vn * inp.dt;
+        if let Some(shifts) = inp.shifting {
+            to += shifts[e];
+        }
         let loc = match destination(mesh, x, &mut to) {
             Destination::Stay => Some(locate(mesh, &to)),
             Destination::Projected => {

@@ -16,6 +16,7 @@ use crate::core::boundary::{NodeConditions, NO_INFLOW};
 use crate::core::force::nearly_empty;
 use crate::core::mesh::{simplices_per_cell, CellKind, Location, Vector};
 use crate::core::particles::{Particles, SortScratch};
+use crate::core::shifting;
 use crate::core::water::at_free_surface;
 use crate::core::Simulation;
 
@@ -36,6 +37,8 @@ pub(crate) struct Events {
     pub removed: usize,
     /// Points created by inflows.
     pub created: usize,
+    /// Points point shifting moved.
+    pub shifted: usize,
     /// Whether the points were re-sorted.
     pub sorted: bool,
 }
@@ -241,6 +244,18 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         }
         let old = p.x[i];
         let mut to = old + step * dt;
+        // Point shifting: down the gradient of the nodes' overfill, except
+        // for spray and in the boundary layers.
+        if opt.shifting > 0.0 && shifting::due(sim.steps) && !detached[e] && mesh.kind(l.cell) == CellKind::Domain {
+            let scale = shifting::scale(opt.shifting, mesh.h, sim.max_speed, sim.g, dt);
+            let grads = mesh.element_grads(e);
+            let from = to;
+            for j in 0..=D {
+                let nd = l.nodes[j];
+                to -= grads[j] * (shifting::overfill(vol[nd], nc.full_volume[nd]) * scale);
+            }
+            ev.shifted += (to != from) as usize;
+        }
         match destination(mesh, &old, &mut to) {
             Destination::Stay => {}
             Destination::Projected => ev.projected += 1,

@@ -19,6 +19,7 @@ use crate::core::nodes::{nodal_accelerations, node_velocity};
 use crate::core::particles::{Particles, SortScratch};
 use crate::core::point_pass::{point_pass, PassStats, PointPassInputs};
 use crate::core::remap::remap_momentum;
+use crate::core::shifting::{self, element_shifts};
 use crate::core::strain::{element_densities, strain_increments, SmoothingScratch};
 use crate::core::timestep::{StepLimit, TimeStepper};
 use crate::core::timing::{Stage, StageClock, StageTimes};
@@ -43,6 +44,8 @@ pub struct Options {
     pub detached_fill: f64,
     /// Reorder the points by cell every this many steps (0: never).
     pub sort_interval: usize,
+    /// Point shifting coefficient `A` ([`crate::core::shifting`]); 0 switches it off.
+    pub shifting: f64,
 }
 
 /// Everything a simulation starts from: built from a scene by
@@ -110,6 +113,8 @@ pub struct Simulation<const D: usize> {
     /// Per solid node, whether its solid held it this step.
     pub(crate) solid_touching: Vec<bool>,
     smoothing: SmoothingScratch,
+    /// The shift of each element's points this step, under point shifting.
+    shifts: Vec<Vector<D>>,
     sort: SortScratch<D>,
     flags: Vec<u8>,
     /// Indices of the points an outflow removes this step.
@@ -177,6 +182,7 @@ impl<const D: usize> Simulation<D> {
             held: vec![0; nodes],
             solid_touching: vec![false; solid_nodes],
             smoothing: SmoothingScratch::new(nodes),
+            shifts: Vec::new(),
             sort: SortScratch::default(),
             flags: Vec::new(),
             removed: Vec::new(),
@@ -439,6 +445,15 @@ impl<const D: usize> Simulation<D> {
     /// mapping for the next step.
     #[inline(never)]
     fn point_pass(&mut self, dt: f64) -> PassStats {
+        let a = self.options.shifting;
+        let shifting = if a > 0.0 && shifting::due(self.steps) {
+            let (mesh, full) = (&self.geo.mesh, &self.bounds.nodes.full_volume);
+            let scale = shifting::scale(a, mesh.h, self.max_speed, self.g, dt);
+            element_shifts(mesh, &self.grid.volume, full, &self.elems, scale, &mut self.shifts);
+            Some(self.shifts.as_slice())
+        } else {
+            None
+        };
         let inputs = PointPassInputs {
             mesh: &self.geo.mesh,
             water: &self.water,
@@ -450,6 +465,7 @@ impl<const D: usize> Simulation<D> {
             smooth_pressure: self.options.pressure_smoothing,
             free_surface_fill: self.options.free_surface_fill,
             solids: (!self.bounds.solids.is_empty()).then_some(&self.bounds.solids),
+            shifting,
             dt,
         };
         let pass = point_pass(&inputs, &mut self.particles, &mut self.locs, &mut self.flags, &mut self.acc);

@@ -400,6 +400,7 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         free_surface_fill: scene.material.free_surface_fill,
         detached_fill: scene.material.detached_fill,
         sort_interval: i.sort_interval,
+        shifting: scene.shifting(),
     };
     let band = &scene.stability.density_band;
     let limits = Limits { max_mach: scene.stability.max_mach, density_band: [band[0], band[1]] };

@@ -214,7 +214,18 @@ pub struct ParticleSpec {
     /// Points per element (PPE); see [`crate::core::seeding`] for the supported counts.
     #[serde(default = "default_ppe")]
     pub per_element: usize,
+    /// Point shifting coefficient A: points move down the gradient of the
+    /// nodes' overfill by `A h U Δt ∇ψ` per step, so they do not clump where
+    /// the flow converges at a wall ([`crate::core::shifting`]); 0 is off.
+    /// Unset: [`DEFAULT_SHIFTING`] in a scene with solids, off without.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shifting: Option<f64>,
 }
+
+/// Point shifting coefficient of a scene with solids that does not set
+/// `particles.shifting`: their stagnation corners and slopes gather points
+/// into clumps without it (docs/VALIDATION.md, "Weir and dyke run long").
+pub const DEFAULT_SHIFTING: f64 = 0.1;
 
 /// Mixed integration and smoothing switches.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -565,7 +576,7 @@ impl Default for MaterialSpec {
 }
 impl Default for ParticleSpec {
     fn default() -> Self {
-        ParticleSpec { per_element: default_ppe() }
+        ParticleSpec { per_element: default_ppe(), shifting: None }
     }
 }
 impl Default for IntegrationSpec {
@@ -603,6 +614,13 @@ pub const MAX_CELLS: usize = 4_000_000;
 pub const MAX_POINTS: usize = 50_000_000;
 
 impl Scene {
+    /// The point shifting coefficient this scene runs with: its own, else
+    /// [`DEFAULT_SHIFTING`] with solids and none without.
+    pub fn shifting(&self) -> f64 {
+        let default = if self.solids.is_empty() { 0.0 } else { DEFAULT_SHIFTING };
+        self.particles.shifting.unwrap_or(default)
+    }
+
     /// Parses a scene from TOML text and validates it. A value of the wrong
     /// shape is an error naming its dotted path.
     pub fn from_toml_str(text: &str) -> Result<Scene, SceneError> {
@@ -693,6 +711,17 @@ mod tests {
     }
 
     #[test]
+    fn point_shifting_is_on_by_default_only_with_solids() {
+        let s = Scene::from_toml_str(MIN).unwrap();
+        assert!(s.solids.is_empty());
+        assert_eq!(s.shifting(), 0.0);
+        let with_solid = s.with_overrides(&["solids=[{ polygon = [[0.0, 0.0], [0.1, 0.0], [0.1, 0.1]] }]"]).unwrap();
+        assert_eq!(with_solid.shifting(), DEFAULT_SHIFTING);
+        assert_eq!(with_solid.with_overrides(&["particles.shifting=0"]).unwrap().shifting(), 0.0);
+        assert_eq!(s.with_overrides(&["particles.shifting=0.3"]).unwrap().shifting(), 0.3);
+    }
+
+    #[test]
     fn unknown_override_key_is_named() {
         let s = Scene::from_toml_str(MIN).unwrap();
         let e = s.with_overrides(&["material.viscosty=1"]).unwrap_err();
@@ -707,6 +736,8 @@ mod tests {
         for (kv, field) in [
             ("mesh.cell=-1", "mesh.cell"),
             ("particles.per_element=0", "particles.per_element"),
+            ("particles.shifting=-0.1", "particles.shifting"),
+            ("particles.shifting=2", "particles.shifting"),
             ("material.bulk_modulus=nan", "material.bulk_modulus"),
             ("time.end=0", "time.end"),
             ("dimension=4", "dimension"),

@@ -74,6 +74,9 @@ impl Scene {
             m.free_surface_fill,
             "0 to material.free_surface_fill (a detached node is at the free surface)",
         )?;
+        if let Some(a) = self.particles.shifting {
+            finite("particles.shifting", a, 0.0, 1.0, "0 to 1 (0 is off)")?;
+        }
         let ppe = self.particles.per_element;
         let supported = crate::core::seeding::supported_counts(d);
         if !supported.contains(&ppe) {
