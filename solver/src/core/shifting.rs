@@ -89,9 +89,9 @@ pub fn element_shifts<const D: usize>(
     let psi = |n: usize| overfill(node_volume[n], full_volume[n]);
     out[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(k, s)| {
         let e = lo + k;
-        let spray = !elems.filled[e] && elems.detached[e];
+        // `detached` (spray) is only ever set on elements that are not filled.
         let domain = matches!(mesh.kind(e / simplices_per_cell(D)), CellKind::Domain);
-        *s = if domain && !spray && elems.volume[e] > 0.0 {
+        *s = if domain && !elems.detached[e] && elems.volume[e] > 0.0 {
             shift(psi, &mesh.element_nodes(e), mesh.element_grads(e), scale)
         } else {
             Vector::zeros()

@@ -291,15 +291,19 @@ pub(crate) fn destination<const D: usize>(mesh: &GridMesh<D>, old: &Vector<D>, x
         CellKind::Outflow(i) => return Destination::Outflow(i),
         CellKind::Absent => {}
     }
-    let h = mesh.h;
+    // Axis `d` of `p` back inside the cell `old` is in.
+    let back_in = |p: &mut Vector<D>, d: usize| {
+        let h = mesh.h;
+        let lo = mesh.origin[d] + ((old[d] - mesh.origin[d]) / h).floor() * h;
+        let eps = 1e-9 * h;
+        p[d] = p[d].clamp(lo + eps, lo + h - eps);
+    };
     let mut fixed = *x;
     for d in 0..D {
         let mut probe = *old;
         probe[d] = x[d];
         if !kind(&probe).present() {
-            let lo = mesh.origin[d] + ((old[d] - mesh.origin[d]) / h).floor() * h;
-            let eps = 1e-9 * h;
-            fixed[d] = fixed[d].clamp(lo + eps, lo + h - eps);
+            back_in(&mut fixed, d);
         }
     }
     if !kind(&fixed).present() {
@@ -307,10 +311,8 @@ pub(crate) fn destination<const D: usize>(mesh: &GridMesh<D>, old: &Vector<D>, x
         // cell, both together to an absent one (at a solid's vertex on a
         // grid node, or where two walls meet at a node). Back into the cell
         // it came from, which is present.
-        let eps = 1e-9 * h;
         for d in 0..D {
-            let lo = mesh.origin[d] + ((old[d] - mesh.origin[d]) / h).floor() * h;
-            fixed[d] = fixed[d].clamp(lo + eps, lo + h - eps);
+            back_in(&mut fixed, d);
         }
     }
     match kind(&fixed) {
