@@ -125,8 +125,10 @@ fn outflow_error(r: &Report) -> f64 {
 /// within 2 % at two discharges (about 3 min each on one core). At
 /// 0.02 m (y_c three cells) H comes out 19 % high, so there is no coarse
 /// variant in the default run. Measured with point shifting, the default
-/// for solids (docs/VALIDATION.md, "Structures"), over 19–20 s: see the
-/// table there; both discharges miss (+5–6 %). Without shifting the runs
+/// for solids (docs/VALIDATION.md, "Structures"): on 84e4d46 q = 0.05
+/// misses (+4.9 to +5.3 % over 10–20 s in three runs) and q = 0.03 meets it
+/// over 10–20 s (−0.3 to +0.8 %), but its last second swings by ±2 % with
+/// the pool's seiche, and a run can settle in a state 4 % higher. Without shifting the runs
 /// never become steady (clumps of points on the bed grow), and readings
 /// taken at 3–8 s (+0.5 %, +2.05 %) were transients with the outflow still
 /// below the inflow; at cell 0.005 m H reads +11.8 % without shifting and
@@ -163,10 +165,10 @@ fn overfall_with_a_polygon_drop_at_cell_001() {
 
 /// Broad-crested weir, frictionless, steady, cell 0.01 m: the depth over
 /// the middle of the crest (x 0.95–1.15 m) against y_c within 3 %. This is
-/// the issue's target; it is not met (0.93 y_c at both discharges over
-/// 19–20 s with point shifting): the frictionless stream passes y_c into
-/// the crest and is supercritical over its middle (docs/VALIDATION.md,
-/// "Structures (issue 12)").
+/// the issue's target; on 84e4d46 it is met at q = 0.03 (−0.7 to +1.9 % in
+/// three runs) and missed at q = 0.05 (−8.0 to −8.3 %): the stream passes
+/// y_c into the crest and is supercritical over its middle
+/// (docs/VALIDATION.md, "Weir heads on 84e4d46").
 #[test]
 #[ignore]
 fn broad_crested_weir_depth_on_the_crest_is_critical() {
