@@ -127,8 +127,9 @@ fn outflow_error(r: &Report) -> f64 {
 /// variant in the default run. Measured with point shifting, the default
 /// for solids (docs/VALIDATION.md, "Structures"): on 84e4d46 q = 0.05
 /// misses (+4.9 to +5.3 % over 10–20 s in three runs) and q = 0.03 meets it
-/// over 10–20 s (−0.3 to +0.8 %), but its last second swings by ±2 % with
-/// the pool's seiche, and a run can settle in a state 4 % higher. Without shifting the runs
+/// over 10–20 s in three runs of four (−0.3 to +0.8 %; the fourth settled
+/// in a state 4 % higher), and its last second swings by ±2 % with the
+/// pool's seiche. Without shifting the runs
 /// never become steady (clumps of points on the bed grow), and readings
 /// taken at 3–8 s (+0.5 %, +2.05 %) were transients with the outflow still
 /// below the inflow; at cell 0.005 m H reads +11.8 % without shifting and
@@ -165,8 +166,9 @@ fn overfall_with_a_polygon_drop_at_cell_001() {
 
 /// Broad-crested weir, frictionless, steady, cell 0.01 m: the depth over
 /// the middle of the crest (x 0.95–1.15 m) against y_c within 3 %. This is
-/// the target; on 84e4d46 it is met at q = 0.03 (−0.7 to +1.9 % in
-/// three runs) and missed at q = 0.05 (−8.0 to −8.3 %): the stream passes
+/// the target; on 84e4d46 it is met at q = 0.03 in three runs of
+/// four (−0.7 to +1.9 %; −6.2 % in the fourth) and missed at q = 0.05
+/// (−8.0 to −8.3 %): the stream passes
 /// y_c into the crest and is supercritical over its middle
 /// (docs/VALIDATION.md, "Weir heads on 84e4d46").
 #[test]
