@@ -91,9 +91,55 @@ fn bad_solids_are_refused_naming_the_field() {
     }
 }
 
-/// Water at rest against sloped walls for 1 s: pressure within 1 % of
-/// hydrostatic away from the surface and no currents above 1e-3 m/s. This
-/// is the issue's target; the cut-cell walls do not meet it yet
+/// Water at rest against sloped walls for 1 s, 2D at the shipped cell: no
+/// point moves faster than 1e-3 m/s, and the elements deeper than h/4 that
+/// no bank cuts hold their pressure within 1 % of ρ g (h − y). Weighting a
+/// cut element's strain by its whole volume in the strain smoothing fed a
+/// current that grew to 2.5e-3 m/s here (5e-3 m/s by 2 s).
+#[test]
+fn trapezoid_at_rest_holds_still_in_2d() {
+    let scene = case("trapezoid-at-rest", &[]);
+    let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
+    let mut vmax: f64 = 0.0;
+    while sim.time() < 1.0 {
+        sim.step().unwrap();
+        vmax = vmax.max(sim.max_speed());
+    }
+    let (parts, mesh) = (sim.particles(), sim.mesh());
+    // Elements with a node under the wall condition of a bank: its cut
+    // elements and the uncut ones beside them.
+    let walled: std::collections::HashSet<usize> =
+        sim.boundaries().solids.nodes.iter().map(|n| n.node as usize).collect();
+    let at_bank = |e: usize| mesh.element_nodes(e)[..=2].iter().any(|n| walled.contains(n));
+    let mut groups: std::collections::HashMap<usize, [f64; 3]> = Default::default();
+    for i in 0..parts.len() {
+        let elem = mesh.locate(&parts.x[i]).unwrap().elem;
+        let (g, v) = (groups.entry(elem).or_default(), parts.volume(i));
+        *g = [g[0] + v, g[1] + v * parts.x[i][1], g[2] + v * sim.pressure(i)];
+    }
+    let (surface, rho_g) = (0.2, 1000.0 * 9.81);
+    let errors = |at: bool| {
+        groups
+            .iter()
+            .filter(|(e, [v, vy, _])| at_bank(**e) == at && surface - vy / v >= 0.05)
+            .map(|(_, [v, vy, vp])| (vp / v - rho_g * (surface - vy / v)).abs() / (rho_g * (surface - vy / v)))
+            .fold(0.0, f64::max)
+    };
+    let (inside, banks) = (errors(false), errors(true));
+    println!(
+        "largest speed {vmax:.2e} m/s; pressure error {:.3} % off the banks, {:.2} % at them",
+        inside * 100.0,
+        banks * 100.0
+    );
+    assert!(vmax < 1e-3, "{vmax}");
+    assert!(inside < 0.01, "{inside}");
+    assert!(sim.mass_balance_error() < 1e-9);
+}
+
+/// The issue's target in full: at rest against sloped walls for 1 s, every
+/// element deeper than h/4 within 1 % of hydrostatic and no currents above
+/// 1e-3 m/s, in 2D and 3D. Met off the banks; the cut elements along them
+/// (a point or two in a sliver) read 3.9 % in 2D and 9.0 % in 3D
 /// (docs/VALIDATION.md, "Structures (issue 12)"), so it is not in the default run.
 #[test]
 #[ignore]

@@ -197,10 +197,11 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
     if let Some(beta) = opt.strain_smoothing {
         let ve = mesh.element_volume();
         let (mut sum, mut weight) = (vec![0.0; nn], vec![0.0; nn]);
+        // Weighted by the volume water can fill: φ V_e.
         for e in (0..ne).filter(|&e| filled[e]) {
             for &nd in &mesh.element_nodes(e)[..=D] {
-                sum[nd] += ve * strain[e];
-                weight[nd] += ve;
+                sum[nd] += open[e] * ve * strain[e];
+                weight[nd] += open[e] * ve;
             }
         }
         let own = strain.clone();

@@ -435,6 +435,7 @@ impl<const D: usize> Simulation<D> {
             &self.grid.velocity,
             dt,
             o.strain_smoothing,
+            &self.bounds.solids.open_share,
             &mut self.elems,
             &mut self.smoothing,
         );

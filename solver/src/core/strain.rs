@@ -51,7 +51,12 @@ impl SmoothingScratch {
 
 /// Computes `Δε_vol = Δt ∇·v` for every element holding points and, when
 /// `smooth` holds a weight β, replaces the values of filled elements by
-/// β × smoothed + (1 − β) × own. Only the active element slots
+/// β × smoothed + (1 − β) × own. The node means weight each element by the
+/// volume water can fill in it, `φ_e V_e` with `open` the open shares φ_e
+/// of the element slots where solids cut the mesh (empty: every φ_e is 1):
+/// weighted by the whole `V_e`, a cut element's strain counted for more
+/// water than it holds and fed a growing current along sloped banks at
+/// rest (docs/VALIDATION.md, "Trapezoid at rest, fifth round"). Only the active element slots
 /// ([`Elements::active`]) are visited; `strain` is zero outside them.
 ///
 /// Three passes: element values (scattering the filled ones to their nodes
@@ -64,6 +69,7 @@ pub fn strain_increments<const D: usize>(
     velocity: &[Vector<D>],
     dt: f64,
     smooth: Option<f64>,
+    open: &[f64],
     elems: &mut Elements,
     scratch: &mut SmoothingScratch,
 ) {
@@ -75,6 +81,7 @@ pub fn strain_increments<const D: usize>(
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.filled.len() >= ne && r.end <= ne);
     assert!(scratch.mean.len() >= nn && scratch.threads.iter().all(|b| b.sums.len() >= nn));
+    assert!(open.is_empty() || open.len() >= ne);
     let k = scratch.threads.len();
     let size = n.div_ceil(k).max(1);
     let dt_h = dt / mesh.h;
@@ -117,7 +124,9 @@ pub fn strain_increments<const D: usize>(
                 );
                 *s = div_h * dt_h;
                 if smooth.is_some() && f {
-                    let add = [ve * *s, ve];
+                    // SAFETY: `open` is empty or covers every element slot (asserted above).
+                    let w = if open.is_empty() { ve } else { ve * unsafe { *open.get_unchecked(e) } };
+                    let add = [w * *s, w];
                     for &nd in &nodes[..=D] {
                         // SAFETY: the buffers cover every node (asserted above).
                         let x = unsafe { sums.get_unchecked_mut(nd) };
@@ -243,29 +252,36 @@ mod tests {
             })
             .collect();
         let mut scratch = SmoothingScratch::new(nn);
-        strain_increments(&mesh, &vel, dt, None, &mut elems, &mut scratch);
+        strain_increments(&mesh, &vel, dt, None, &[], &mut elems, &mut scratch);
         let tol = 1e-12 * raw.iter().fold(0.0f64, |m, s| m.max(s.abs()));
         for e in 0..n {
             assert!((elems.strain[e] - raw[e]).abs() <= tol, "element {e}: {} vs {}", elems.strain[e], raw[e]);
         }
-        let beta = 0.7;
-        let (mut sum, mut weight) = (vec![0.0; nn], vec![0.0; nn]);
-        for e in (0..n).filter(|&e| elems.filled[e]) {
-            for &nd in &mesh.element_nodes(e)[..=D] {
-                sum[nd] += ve * raw[e];
-                weight[nd] += ve;
+        // The smoothing, once on the uncut mesh and once with some elements cut
+        // (open shares φ in (0, 1)): node means weighted by φ V_e.
+        let cut: Vec<f64> =
+            (0..n).map(|_| noise()).map(|r| if r > 0.3 { 0.05 + 0.9 * (r - 0.3) / 0.7 } else { 1.0 }).collect();
+        for open in [&[][..], &cut[..]] {
+            let phi = |e: usize| if open.is_empty() { 1.0 } else { open[e] };
+            let beta = 0.7;
+            let (mut sum, mut weight) = (vec![0.0; nn], vec![0.0; nn]);
+            for e in (0..n).filter(|&e| elems.filled[e]) {
+                for &nd in &mesh.element_nodes(e)[..=D] {
+                    sum[nd] += phi(e) * ve * raw[e];
+                    weight[nd] += phi(e) * ve;
+                }
             }
-        }
-        strain_increments(&mesh, &vel, dt, Some(beta), &mut elems, &mut scratch);
-        for e in 0..n {
-            let want = if elems.filled[e] {
-                let nodes = mesh.element_nodes(e);
-                let mean: f64 = nodes[..=D].iter().map(|&nd| sum[nd] / weight[nd]).sum::<f64>() / (D as f64 + 1.0);
-                beta * mean + (1.0 - beta) * raw[e]
-            } else {
-                raw[e]
-            };
-            assert!((elems.strain[e] - want).abs() <= tol, "element {e}: {} vs {want}", elems.strain[e]);
+            strain_increments(&mesh, &vel, dt, Some(beta), open, &mut elems, &mut scratch);
+            for e in 0..n {
+                let want = if elems.filled[e] {
+                    let nodes = mesh.element_nodes(e);
+                    let mean: f64 = nodes[..=D].iter().map(|&nd| sum[nd] / weight[nd]).sum::<f64>() / (D as f64 + 1.0);
+                    beta * mean + (1.0 - beta) * raw[e]
+                } else {
+                    raw[e]
+                };
+                assert!((elems.strain[e] - want).abs() <= tol, "element {e}: {} vs {want}", elems.strain[e]);
+            }
         }
     }
 
@@ -289,15 +305,15 @@ mod tests {
         // Uniform compression v = −0.01 x: Δε = −0.02 Δt everywhere, smoothing keeps it.
         let vel: Vec<Vector<2>> = (0..mesh.node_count()).map(|n| mesh.node_position(n) * -0.01).collect();
         let mut scratch = SmoothingScratch::new(mesh.node_count());
-        strain_increments(&mesh, &vel, 1.0, Some(1.0), &mut elems, &mut scratch);
+        strain_increments(&mesh, &vel, 1.0, Some(1.0), &[], &mut elems, &mut scratch);
         assert!(elems.strain.iter().all(|s| (s + 0.02).abs() < 1e-12));
         // A single moving node: the raw strain is concentrated, the smoothed one spread.
         let mut vel = vec![Vector::<2>::zeros(); mesh.node_count()];
         vel[mesh.node_index([3, 3])] = Vector::<2>::new(1.0, 0.0);
-        strain_increments(&mesh, &vel, 1.0, None, &mut elems, &mut scratch);
+        strain_increments(&mesh, &vel, 1.0, None, &[], &mut elems, &mut scratch);
         let raw_total: f64 = elems.strain.iter().sum();
         let raw_max = elems.strain.iter().fold(0.0f64, |a, b| a.max(b.abs()));
-        strain_increments(&mesh, &vel, 1.0, Some(1.0), &mut elems, &mut scratch);
+        strain_increments(&mesh, &vel, 1.0, Some(1.0), &[], &mut elems, &mut scratch);
         let smooth_total: f64 = elems.strain.iter().sum();
         let smooth_max = elems.strain.iter().fold(0.0f64, |a, b| a.max(b.abs()));
         assert!(smooth_max < raw_max);

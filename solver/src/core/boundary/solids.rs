@@ -64,6 +64,8 @@ pub struct SolidWalls<const D: usize> {
     distance: Vec<f64>,
     /// Elements of the cut cells and their open share of the element volume.
     pub cut_elements: Vec<(u32, f64)>,
+    /// Per element slot, its open share (1 where no solid cuts it; empty without solids).
+    pub open_share: Vec<f64>,
     /// Cell edge (m).
     h: f64,
 }
@@ -112,6 +114,7 @@ impl<const D: usize> SolidWalls<D> {
             cut: Vec::new(),
             distance: Vec::new(),
             cut_elements: Vec::new(),
+            open_share: Vec::new(),
             h: 1.0,
         }
     }
@@ -189,7 +192,12 @@ impl<const D: usize> SolidWalls<D> {
                 });
             }
         }
+        let mut open_share = vec![1.0; mesh.element_slots()];
+        for &(e, phi) in &cut_elements {
+            open_share[e as usize] = phi;
+        }
         SolidWalls {
+            open_share,
             shapes,
             walls: walls.to_vec(),
             contact,
