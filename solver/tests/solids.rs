@@ -138,9 +138,12 @@ fn trapezoid_at_rest_holds_still_in_2d() {
 
 /// The issue's target in full: at rest against sloped walls for 1 s, every
 /// element deeper than h/4 within 1 % of hydrostatic and no currents above
-/// 1e-3 m/s, in 2D and 3D. Met off the banks; the cut elements along them
-/// (a point or two in a sliver) read 3.9 % in 2D and 9.0 % in 3D
-/// (docs/VALIDATION.md, "Structures (issue 12)"), so it is not in the default run.
+/// 1e-3 m/s, in 2D and 3D. The 2D speed and the pressure off the banks are
+/// met (the default-run test above); the cut elements along the banks (a
+/// point or two in a sliver) read 3.9 % in 2D and 9.0 % in 3D, and the 3D
+/// speed, 9.3e-4 m/s at 1 s, is a trough of a motion that grows to
+/// 8.3e-3 m/s within 2–3 s (docs/VALIDATION.md, "Trapezoid at rest, fifth
+/// round"), so it is not in the default run.
 #[test]
 #[ignore]
 fn trapezoid_at_rest() {
