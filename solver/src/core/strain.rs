@@ -56,8 +56,9 @@ impl SmoothingScratch {
 /// of the element slots where solids cut the mesh (empty: every φ_e is 1):
 /// weighted by the whole `V_e`, a cut element's strain counted for more
 /// water than it holds and fed a growing current along sloped banks at
-/// rest (docs/VALIDATION.md, "Trapezoid at rest, fifth round"). Only the active element slots
-/// ([`Elements::active`]) are visited; `strain` is zero outside them.
+/// rest (docs/VALIDATION.md, "Trapezoid at rest, fifth round"). Only the
+/// active element slots ([`Elements::active`]) are visited; `strain` is
+/// zero outside them.
 ///
 /// Three passes: element values (scattering the filled ones to their nodes
 /// on the way), node means, and the smoothed element values.
