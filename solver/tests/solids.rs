@@ -92,10 +92,11 @@ fn bad_solids_are_refused_naming_the_field() {
 }
 
 /// Water at rest against sloped walls for 1 s, 2D at the shipped cell: no
-/// point moves faster than 1e-3 m/s, and the elements deeper than h/4 that
-/// no bank cuts hold their pressure within 1 % of ρ g (h − y). Weighting a
-/// cut element's strain by its whole volume in the strain smoothing fed a
-/// current that grew to 2.5e-3 m/s here (5e-3 m/s by 2 s).
+/// point moves faster than 1e-3 m/s, and the elements deeper than h/4 with
+/// no node under a bank's wall condition hold their pressure within 1 % of
+/// ρ g (h − y). Weighting a cut element's strain by its whole volume in the
+/// strain smoothing fed a current that grew to 2.5e-3 m/s here (5e-3 m/s by
+/// 2 s).
 #[test]
 fn trapezoid_at_rest_holds_still_in_2d() {
     let scene = case("trapezoid-at-rest", &[]);

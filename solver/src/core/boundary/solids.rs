@@ -64,7 +64,8 @@ pub struct SolidWalls<const D: usize> {
     distance: Vec<f64>,
     /// Elements of the cut cells and their open share of the element volume.
     pub cut_elements: Vec<(u32, f64)>,
-    /// Per element slot, its open share (1 where no solid cuts it; empty without solids).
+    /// Per element slot, its open share for the per-element loops (1 where
+    /// no solid cuts it; empty when no element is cut).
     pub open_share: Vec<f64>,
     /// Cell edge (m).
     h: f64,
@@ -192,7 +193,7 @@ impl<const D: usize> SolidWalls<D> {
                 });
             }
         }
-        let mut open_share = vec![1.0; mesh.element_slots()];
+        let mut open_share = if cut_elements.is_empty() { Vec::new() } else { vec![1.0; mesh.element_slots()] };
         for &(e, phi) in &cut_elements {
             open_share[e as usize] = phi;
         }
