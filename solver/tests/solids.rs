@@ -69,6 +69,60 @@ fn discharge_inflow_supplies_rho_q() {
     }
 }
 
+/// A frictionless channel fed by a discharge and held at its uniform depth
+/// downstream (q = 0.05 m²/s, 0.1 m deep at 0.5 m/s) stays uniform and
+/// quiet: the stream starts at the depth of the water next to the opening,
+/// and above the stream the opening is a wall. Started at the critical
+/// depth under a prescribed opening, the same channel ran at up to 2.4 m/s
+/// within 3 s (a standing eddy at the opening) and read its depth 1 % low.
+#[test]
+fn a_discharge_inflow_feeds_a_uniform_channel_quietly() {
+    let scene = Scene::from_toml_str(
+        r#"
+        name = "discharge-channel"
+        [mesh]
+        cell = 0.02
+        boxes = [{ min = [0.0, 0.0], max = [2.0, 0.3] }]
+        [time]
+        end = 3.0
+        [[water]]
+        min = [0.0, 0.0]
+        max = [2.0, 0.1]
+        velocity = [0.5, 0.0]
+        [[inflow]]
+        face = "left"
+        min = [0.0, 0.0]
+        max = [0.0, 0.2]
+        discharge = 0.05
+        [[outflow]]
+        face = "right"
+        min = [2.0, 0.0]
+        max = [2.0, 0.3]
+        pressure = "hydrostatic"
+        level = 0.1
+        [output]
+        series = ["max_speed", "particles"]
+        series_interval = 0.01
+        [[metrics]]
+        name = "depth"
+        from = 0.2
+        to = 1.8
+        window = 1.0
+        reference = 0.1
+        "#,
+    )
+    .unwrap();
+    let r = run(&scene);
+    let depth = metric(&r, "depth");
+    let fastest = r.series["max_speed"].iter().map(|s| s[1]).fold(0.0, f64::max);
+    let points = r.series["particles"].iter().map(|s| s[1]).fold(0.0, f64::max);
+    println!("depth {depth:.5} m, largest speed {fastest:.4} m/s, most points {points}");
+    assert!((depth - 0.1).abs() < 0.002 * 0.1, "{depth}");
+    assert!(fastest < 0.55, "{fastest}");
+    // No rows of near-empty points: a batch holds depth / cell × 8 points per column.
+    assert!(points < 1.02 * 4040.0, "{points}");
+}
+
 /// Bad solids and friction are refused, naming the field.
 #[test]
 fn bad_solids_are_refused_naming_the_field() {

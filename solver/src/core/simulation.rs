@@ -137,6 +137,8 @@ impl<const D: usize> Simulation<D> {
         let Setup { geometry: geo, water, gravity, g, options, stepper, boundaries: mut bounds, mut particles, limits } =
             setup;
         for inflow in &mut bounds.inflows {
+            inflow.meet_water(&particles, &geo.mesh);
+            inflow.open(&mut bounds.nodes);
             inflow.start(&mut particles, 0.0);
         }
         let mesh = &geo.mesh;
@@ -502,8 +504,10 @@ impl<const D: usize> Simulation<D> {
         let before = self.particles.len();
         let (mesh, ev, ns) = (&self.geo.mesh, &self.elems.volume, simplices_per_cell(D));
         let cell_volume = |c: usize| ev[c * ns..(c + 1) * ns].iter().sum();
-        for inflow in &mut self.bounds.inflows {
+        let (inflows, nodes) = (&mut self.bounds.inflows, &mut self.bounds.nodes);
+        for inflow in inflows {
             inflow.advance(&mut self.particles, t1, dt, mesh, cell_volume);
+            inflow.open(nodes);
         }
         if self.particles.len() != before {
             map_new_points(&self.geo.mesh, &self.particles, before, &mut self.locs, &mut self.acc[0]);

@@ -203,6 +203,9 @@ impl<const D: usize> Simulation<D> {
 
         // Checked: now change.
         self.bounds.inflows = inflows;
+        for i in &self.bounds.inflows {
+            i.open(&mut self.bounds.nodes);
+        }
         for (o, st) in self.bounds.outflows.iter_mut().zip(&s.outflows) {
             o.restore(st);
         }

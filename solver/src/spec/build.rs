@@ -299,7 +299,7 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
     let mesh = &geometry.mesh;
     let stepper = TimeStepper::new(&water, D, mesh.min_edge(), scene.time.courant, scene.time.max_dt);
     let ppe = scene.particles.per_element;
-    let inflows = scene
+    let mut inflows: Vec<Inflow<D>> = scene
         .inflow
         .iter()
         .zip(&geometry.inflows)
@@ -325,7 +325,11 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         })
         .collect();
     let b = &scene.boundary;
-    let nodes = NodeConditions::with_carving(mesh, &geometry.carving, b.walls, b.contact);
+    let mut nodes = NodeConditions::with_carving(mesh, &geometry.carving, b.walls, b.contact);
+    for (i, inflow) in inflows.iter_mut().enumerate() {
+        inflow.attach(i as u16, mesh, &nodes);
+        inflow.open(&mut nodes);
+    }
     let walls: Vec<_> = scene.solids.iter().map(|s| s.wall.unwrap_or(b.walls)).collect();
     let solids = SolidWalls::new(&geometry, &walls, b.contact, b.solid_reach);
     let box_friction = b.friction.as_ref().and_then(friction).filter(|_| b.walls == crate::spec::WallKind::Slip);

@@ -14,9 +14,14 @@
 //! layer's cells up to `bed + y` is created and its volume taken off the
 //! count, at the distance the stream has travelled since (owed / y). The
 //! mass created is then `ρ q t` to within one batch, whatever the depth did.
+//! Only the layer's nodes up to the stream's top `bed + y` take the
+//! prescribed velocity; above it the opening is the channel's end wall
+//! ([`Inflow::open`]), so that the water next to it can rise and fall with
+//! the level it follows.
 
+use crate::core::boundary::walls::{NodeConditions, NO_INFLOW};
 use crate::core::geometry::{Layer, LayerCell};
-use crate::core::mesh::{GridMesh, Vector};
+use crate::core::mesh::{simplices_per_cell, GridMesh, Vector};
 use crate::core::particles::Particles;
 use crate::core::seeding::{seed_cell, InitialStress};
 use crate::core::water::Water;
@@ -84,10 +89,30 @@ pub struct Discharge<const D: usize> {
     bed: f64,
     /// z extent of the opening (1 in 2D).
     width: f64,
+    /// The nodes of the layer's cells ([`Inflow::attach`]).
+    ends: Vec<OpeningNode>,
+    /// The inflow's id in the node conditions and the wall bit of its face
+    /// (`wall_below` for an opening on a low face, `wall_above` on a high one).
+    id: u16,
+    face_bit: u8,
+    low_face: bool,
     stress: InitialStress,
     water: Water,
     g: f64,
     ppe: usize,
+}
+
+/// The least height of a discharge inflow's top row of points, as a share
+/// of the cell ([`Discharge::seed`]).
+const THIN_ROW: f64 = 0.25;
+
+/// A node of a discharge inflow's layer: its height and whether the grid
+/// already puts a wall of the opening's face on it (the layer's outer nodes).
+#[derive(Debug, Clone, Copy)]
+struct OpeningNode {
+    node: usize,
+    y: f64,
+    walled: bool,
 }
 
 /// A velocity- or discharge-controlled opening that creates points.
@@ -152,7 +177,8 @@ impl<const D: usize> Inflow<D> {
     /// An inflow that holds discharge `q` (m²/s in 2D, m³/s in 3D) over the
     /// layer's opening, its depth following the water between `min_depth`
     /// and the opening's height (see the module doc), filtered with time
-    /// constant `follow_time`; it starts at `min_depth`.
+    /// constant `follow_time`; it starts at `min_depth` (or the depth of
+    /// the water next to it, [`Inflow::meet_water`]).
     #[allow(clippy::too_many_arguments)]
     pub fn with_discharge(
         layer: &Layer<D>,
@@ -179,6 +205,10 @@ impl<const D: usize> Inflow<D> {
             inner: layer.inner.clone(),
             bed: layer.lo[1],
             width,
+            ends: Vec::new(),
+            id: NO_INFLOW,
+            face_bit: 1 << layer.face.axis(),
+            low_face: layer.face.sign() < 0.0,
             stress,
             water: *water,
             g,
@@ -236,6 +266,70 @@ impl<const D: usize> Inflow<D> {
         let v = self.velocity(t);
         self.emit(particles, 0.0, v);
         self.start_mass = self.mass_in;
+    }
+
+    /// Starts a discharge inflow at the depth of the water the scene puts
+    /// next to it (up to the opening's height) when that water is a pool
+    /// the discharge enters subcritically (deeper than the critical depth
+    /// and the least depth), not at its least depth: a stream starting
+    /// shallower than the pool it feeds ran in as a jet and launched a surge
+    /// down the channel. A supercritical stream is set at its opening, so
+    /// it keeps starting at its least depth.
+    pub fn meet_water(&mut self, particles: &Particles<D>, mesh: &GridMesh<D>) {
+        let Some(d) = &mut self.discharge else { return };
+        let ns = simplices_per_cell(D);
+        let mut inner = d.inner.clone();
+        inner.sort_unstable();
+        let volume: f64 = (0..particles.len())
+            .filter(|&i| mesh.locate(&particles.x[i]).is_some_and(|l| inner.binary_search(&(l.elem / ns)).is_ok()))
+            .map(|i| particles.volume(i))
+            .sum();
+        let measured = volume / (mesh.h * d.width);
+        let critical = (d.q * d.q / d.g).cbrt();
+        if measured > d.min_depth.max(critical) {
+            d.depth = measured.min(d.max_depth);
+            self.template.clear();
+            d.seed(mesh, &mut self.template);
+        }
+    }
+
+    /// Lets a discharge inflow, inflow `id` of `nc`, move the nodes of its
+    /// layer's cells between the opening and the end wall ([`Inflow::open`]);
+    /// nothing for a velocity inflow, whose whole opening is prescribed.
+    pub fn attach(&mut self, id: u16, mesh: &GridMesh<D>, nc: &NodeConditions) {
+        let Some(d) = &mut self.discharge else { return };
+        let ns = simplices_per_cell(D);
+        let elements = |lc: &LayerCell<D>| lc.cell * ns..(lc.cell + 1) * ns;
+        let mut nodes: Vec<usize> =
+            d.cells.iter().flat_map(elements).flat_map(|e| mesh.element_nodes(e).into_iter().take(D + 1)).collect();
+        nodes.sort_unstable();
+        nodes.dedup();
+        let walls = if d.low_face { &nc.wall_below } else { &nc.wall_above };
+        d.ends = nodes
+            .into_iter()
+            .map(|n| OpeningNode { node: n, y: mesh.node_position(n)[1], walled: walls[n] & d.face_bit != 0 })
+            .collect();
+        d.id = id;
+    }
+
+    /// Where a discharge inflow's stream is: the nodes of its layer up to the
+    /// stream's top `bed + depth` take its velocity, those above are the
+    /// channel's end wall (the face's wall, with the scene's contact rule),
+    /// so the water there is held from leaving through the opening but free
+    /// to rise and fall along it. A prescribed velocity over the whole
+    /// opening held the water next to it at the stream's depth: with the
+    /// depth following that water, a pool deeper than the stream's start
+    /// was fed by a jet under a standing eddy that sent velocity noise of
+    /// 0.05–0.08 m/s down a subcritical channel (docs/VALIDATION.md).
+    pub fn open(&self, nc: &mut NodeConditions) {
+        let Some(d) = &self.discharge else { return };
+        let top = d.bed + d.depth + 1e-9 * self.spacing;
+        let walls = if d.low_face { &mut nc.wall_below } else { &mut nc.wall_above };
+        for o in &d.ends {
+            let stream = o.y <= top;
+            nc.inflow[o.node] = if stream { d.id } else { NO_INFLOW };
+            walls[o.node] = if stream && !o.walled { walls[o.node] & !d.face_bit } else { walls[o.node] | d.face_bit };
+        }
     }
 
     /// Advances the tracked distance by one step and seeds the batches it
@@ -344,13 +438,22 @@ impl<const D: usize> Discharge<D> {
     }
 
     /// One batch at the current depth: the layer's cells up to `bed + depth`.
+    ///
+    /// A top row thinner than [`THIN_ROW`] of a cell is seeded with the row
+    /// below it (that row's points then cover up to `bed + y`): a depth a
+    /// hair above a grid line, as a pool level measured to round-off gives,
+    /// seeded a row of points of next to no volume in every batch.
     fn seed(&self, mesh: &GridMesh<D>, template: &mut Vec<(Vector<D>, f64, f64)>) {
         let top = self.bed + self.depth;
+        let thin = THIN_ROW * mesh.h;
         for lc in &self.cells {
             let mut hi = lc.hi;
             hi[1] = hi[1].min(top);
-            if hi[1] <= lc.lo[1] {
+            if hi[1] <= lc.lo[1] || (hi[1] - lc.lo[1] < thin && lc.lo[1] > self.bed + thin) {
                 continue;
+            }
+            if top > lc.hi[1] && top - lc.hi[1] < thin {
+                hi[1] = top;
             }
             seed_cell(mesh, &lc.lo, &hi, self.ppe, |x, vol| {
                 let rho = self.stress.density(&self.water, self.g, top, x[1]);
