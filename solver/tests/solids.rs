@@ -123,6 +123,62 @@ fn a_discharge_inflow_feeds_a_uniform_channel_quietly() {
     assert!(points < 1.02 * 4040.0, "{points}");
 }
 
+/// A discharge inflow feeding a pool whose level lies between grid rows
+/// (4.75 cells) is as quiet at its opening as in the channel: the end wall
+/// starts above the cell that holds the stream's surface. With the wall
+/// from the first node above the surface (the top of that cell) the
+/// velocity scatter next to the opening grew to 0.024 m/s by 3 s (0.012 m/s
+/// down the channel); now 0.0019 m/s (0.0044).
+#[test]
+fn a_discharge_inflow_between_grid_rows_is_quiet_at_its_opening() {
+    let u = 0.05 / 0.095;
+    let scene = Scene::from_toml_str(&format!(
+        r#"
+        name = "discharge-channel"
+        [mesh]
+        cell = 0.02
+        boxes = [{{ min = [0.0, 0.0], max = [2.0, 0.3] }}]
+        [time]
+        end = 3.0
+        [[water]]
+        min = [0.0, 0.0]
+        max = [2.0, 0.095]
+        velocity = [{u}, 0.0]
+        [[inflow]]
+        face = "left"
+        min = [0.0, 0.0]
+        max = [0.0, 0.2]
+        discharge = 0.05
+        [[outflow]]
+        face = "right"
+        min = [2.0, 0.0]
+        max = [2.0, 0.3]
+        pressure = "hydrostatic"
+        level = 0.095
+        "#
+    ))
+    .unwrap();
+    let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
+    while sim.time() < 3.0 - 1e-9 {
+        sim.step().unwrap();
+    }
+    let p = sim.particles();
+    let scatter = |lo: f64, hi: f64| {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (x, v) in p.x.iter().zip(&p.v) {
+            if x[0] >= lo && x[0] < hi {
+                sum += (v[0] - u).powi(2) + v[1].powi(2);
+                n += 1;
+            }
+        }
+        (sum / n as f64).sqrt()
+    };
+    let (opening, channel) = (scatter(0.0, 0.2), scatter(0.2, 1.8));
+    println!("velocity scatter at 3 s: {opening:.4} m/s next to the opening, {channel:.4} m/s down the channel");
+    assert!(opening < 0.005, "{opening}");
+    assert!(channel < 0.008, "{channel}");
+}
+
 /// Bad solids and friction are refused, naming the field.
 #[test]
 fn bad_solids_are_refused_naming_the_field() {

@@ -132,6 +132,16 @@ impl Polygon {
         self.vertices.iter().map(|v| [v.x, v.y])
     }
 
+    /// The normals into the solid of the two edges that meet at `(x, y)`,
+    /// if it is a convex vertex (to round-off).
+    fn vertex_faces(&self, x: f64, y: f64) -> Option<[V2; 2]> {
+        let p = V2::new(x, y);
+        let n = self.vertices.len();
+        let k = (0..n).find(|&k| self.convex[k] && (self.vertices[k] - p).length() <= 1e-12 * (1.0 + p.length()))?;
+        let inward = |s: usize| -self.line.segment(s as u32).normal().unwrap_or(V2::ZERO);
+        Some([inward((k + n - 1) % n), inward(k)])
+    }
+
     /// Nearest boundary point, normal into the solid there, inside flag,
     /// distance, and whether the nearest feature is a convex vertex.
     fn project(&self, x: f64, y: f64) -> ([f64; 2], [f64; 2], bool, f64, bool) {
@@ -306,6 +316,16 @@ impl Shape {
         }
     }
 
+    /// At a convex vertex of a polygon (`x` on it, to round-off): the
+    /// normals into the solid of the two faces that meet there, whose
+    /// intersection of half-spaces is the solid next to the vertex. `None`
+    /// elsewhere and for triangle surfaces.
+    pub fn corner_faces<const D: usize>(&self, x: &Vector<D>) -> Option<[Vector<D>; 2]> {
+        let Shape::Polygon(p) = self else { return None };
+        let faces = p.vertex_faces(x[0], x[1])?;
+        Some(faces.map(|f| Vector::<D>::from_fn(|i, _| if i < 2 { f[i] } else { 0.0 })))
+    }
+
     /// Whether `x` is inside the solid.
     pub fn contains<const D: usize>(&self, x: &Vector<D>) -> bool {
         self.project(x).inside
@@ -392,6 +412,25 @@ mod tests {
 
     fn v2(x: f64, y: f64) -> Vector<2> {
         Vector::<2>::new(x, y)
+    }
+
+    /// The faces at a dyke's convex crest edge, and none off its convex vertices.
+    #[test]
+    fn convex_vertices_give_their_two_faces() {
+        let dyke = Shape::Polygon(Polygon::new(&[[0.5, -0.05], [1.0, 0.2], [1.3, 0.2], [1.8, -0.05]]).unwrap());
+        let [a, b] = dyke.corner_faces(&v2(1.0, 0.2)).expect("a convex vertex");
+        let slope = v2(1.0, -2.0) / 5f64.sqrt();
+        let crest = v2(0.0, -1.0);
+        let is = |u: Vector<2>, w: Vector<2>| (u - w).norm() < 1e-12;
+        assert!((is(a, slope) && is(b, crest)) || (is(a, crest) && is(b, slope)), "{a:?} {b:?}");
+        assert!(dyke.corner_faces(&v2(1.1, 0.2)).is_none(), "on a face");
+        assert!(dyke.corner_faces(&v2(1.0, 0.21)).is_none(), "off the vertex");
+        // An L-shaped solid's inner corner is concave: no corner there.
+        let l = Shape::Polygon(
+            Polygon::new(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [1.0, 1.0], [1.0, 2.0], [0.0, 2.0]]).unwrap(),
+        );
+        assert!(l.corner_faces(&v2(1.0, 1.0)).is_none());
+        assert!(l.corner_faces(&v2(2.0, 1.0)).is_some());
     }
 
     #[test]

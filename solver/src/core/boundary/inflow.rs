@@ -312,21 +312,27 @@ impl<const D: usize> Inflow<D> {
         d.id = id;
     }
 
-    /// Where a discharge inflow's stream is: the nodes of its layer up to the
-    /// stream's top `bed + depth` take its velocity, those above are the
-    /// channel's end wall (the face's wall, with the scene's contact rule),
-    /// so the water there is held from leaving through the opening but free
-    /// to rise and fall along it. A prescribed velocity over the whole
-    /// opening held the water next to it at the stream's depth: with the
-    /// depth following that water, a pool deeper than the stream's start
-    /// was fed by a jet under a standing eddy that sent velocity noise of
-    /// 0.05–0.08 m/s down a subcritical channel (docs/VALIDATION.md).
+    /// Where a discharge inflow's stream is: every node of the layer's cells
+    /// the stream fills, even in part (the nodes below `bed + depth + cell`),
+    /// takes its velocity; those above are the channel's end wall (the
+    /// face's wall, with the scene's contact rule), so the water there is
+    /// held from leaving through the opening but free to rise and fall
+    /// along it. A prescribed velocity over the whole opening held the water
+    /// next to it at the stream's depth: with the depth following that
+    /// water, a pool deeper than the stream's start was fed by a jet under a
+    /// standing eddy that sent velocity noise of 0.05–0.08 m/s down a
+    /// subcritical channel (docs/VALIDATION.md). A wall from the first node
+    /// above the stream's top put the top nodes of the cell that holds the
+    /// stream's surface under the wall, beside prescribed nodes below, and
+    /// left noise of 0.006–0.012 m/s at the opening; from a row higher the
+    /// opening is as quiet as a velocity inflow, and the depth crossing a
+    /// row switches nodes that carry next to no water.
     pub fn open(&self, nc: &mut NodeConditions) {
         let Some(d) = &self.discharge else { return };
-        let top = d.bed + d.depth + 1e-9 * self.spacing;
+        let top = d.bed + d.depth + self.spacing * (1.0 - 1e-9);
         let walls = if d.low_face { &mut nc.wall_below } else { &mut nc.wall_above };
         for o in &d.ends {
-            let stream = o.y <= top;
+            let stream = o.y < top;
             nc.inflow[o.node] = if stream { d.id } else { NO_INFLOW };
             walls[o.node] = if stream && !o.walled { walls[o.node] & !d.face_bit } else { walls[o.node] | d.face_bit };
         }

@@ -11,8 +11,15 @@
 //! (in cells; nodes inside the solid have negative distances), is a
 //! **solid node**: it takes the wall condition with the normal of the
 //! nearest surface point, [`crate::core::boundary::walls::apply_wall_normal`].
-//! A node on a corner where the solid is convex (the brink of an overfall)
-//! is left free, as the re-entrant corners of the boxes are.
+//! A node on a corner where a polygon solid is convex (the brink of an
+//! overfall, the crest edge of a dyke) takes the condition of both faces
+//! that meet there, [`apply_corner`]: it may move along either face or away
+//! from both, but not into the solid's wedge. Left free (as the re-entrant
+//! corners of the boxes are, and as it still is with a bilateral contact
+//! and on triangle surfaces), it let the water next to a dyke's upstream
+//! crest edge be driven into the slope below it; put back on the surface
+//! there, a clump of points gathered at one spot and the head over the
+//! crest rose from +12 % to +17 % (docs/VALIDATION.md).
 //!
 //! All of it is computed once when the run is set up. During a step the solid
 //! nodes are a list processed after the regular pass over the nodes (which
@@ -35,6 +42,10 @@ pub struct SolidNode<const D: usize> {
     pub node: u32,
     /// Unit normal of the nearest surface point, into the solid.
     pub normal: Vector<D>,
+    /// On a convex vertex of a polygon: the normal into the solid of the
+    /// second face that meets there (`normal` is the first's). See
+    /// [`apply_corner`].
+    pub corner: Option<Vector<D>>,
     /// Signed distance to the surface (m), negative inside.
     pub distance: f64,
     /// The nearest surface point.
@@ -101,6 +112,43 @@ fn hold_both<const D: usize>(touching: bool, n: &Vector<D>, mask: u8, v: &mut Ve
     if len > 1e-9 {
         let m = m / len;
         *v -= m * v.dot(&m);
+    }
+}
+
+/// The wall condition at a convex corner of a solid, faces with normals
+/// `n` and `m` into the solid, on a velocity `v`: in contact when `v` points
+/// into the solid's wedge there (`v·n ≥ 0` and `v·m ≥ 0`), and then a slip
+/// wall takes off the smaller of the two normal parts (the nearest velocity
+/// along one face, which leaves the wedge) and a no-slip wall all of it.
+/// Returns whether in contact and the normal of the face that took it.
+#[inline]
+pub fn apply_corner<const D: usize>(
+    v: &mut Vector<D>,
+    n: &Vector<D>,
+    m: &Vector<D>,
+    walls: WallKind,
+) -> (bool, Vector<D>) {
+    let (a, b) = (v.dot(n), v.dot(m));
+    let face = if a <= b { *n } else { *m };
+    let touching = a >= 0.0 && b >= 0.0;
+    if touching {
+        match walls {
+            WallKind::Slip => *v -= face * a.min(b),
+            WallKind::NoSlip => *v = Vector::<D>::zeros(),
+        }
+    }
+    (touching, face)
+}
+
+impl<const D: usize> SolidNode<D> {
+    /// The node's wall condition on `v`: along its normal, or at a corner
+    /// [`apply_corner`]; whether in contact and the normal that held it.
+    #[inline]
+    fn wall(&self, v: &mut Vector<D>, walls: WallKind, contact: Contact) -> (bool, Vector<D>) {
+        match &self.corner {
+            None => (apply_wall_normal(v, &self.normal, walls, contact), self.normal),
+            Some(m) => apply_corner(v, &self.normal, m, walls),
+        }
     }
 }
 
@@ -182,16 +230,27 @@ impl<const D: usize> SolidWalls<D> {
             // hair outside), or within `reach` of it in a cut cell: where
             // the solid runs along grid lines it is the axis walls exactly.
             let reach = if of_cut[n] { reach } else { 0.0 };
-            if p.distance <= (reach + 1e-6) * h && !p.corner {
-                nodes.push(SolidNode {
-                    node: n as u32,
-                    normal: p.normal,
-                    distance: p.distance,
-                    surface: p.point,
-                    solid: solid as u32,
-                    inertia: if mapped[n] > 0.0 { (uniform[n] / mapped[n]).max(1.0) } else { 1.0 },
-                });
+            if p.distance > (reach + 1e-6) * h {
+                continue;
             }
+            let mut normal = p.normal;
+            let corner = if p.corner {
+                let faces = if contact == Contact::Separable { shapes[solid].corner_faces(&x) } else { None };
+                let Some([a, b]) = faces else { continue };
+                normal = a;
+                Some(b)
+            } else {
+                None
+            };
+            nodes.push(SolidNode {
+                node: n as u32,
+                normal,
+                corner,
+                distance: p.distance,
+                surface: p.point,
+                solid: solid as u32,
+                inertia: if mapped[n] > 0.0 { (uniform[n] / mapped[n]).max(1.0) } else { 1.0 },
+            });
         }
         let mut open_share = if cut_elements.is_empty() { Vec::new() } else { vec![1.0; mesh.element_slots()] };
         for &(e, phi) in &cut_elements {
@@ -231,9 +290,9 @@ impl<const D: usize> SolidWalls<D> {
     /// whether the node touches the solid.
     #[inline]
     pub fn apply(&self, nc: &NodeConditions, s: &SolidNode<D>, v: &mut Vector<D>) -> bool {
-        let touching = apply_wall_normal(v, &s.normal, self.walls[s.solid as usize], self.contact);
+        let (touching, normal) = s.wall(v, self.walls[s.solid as usize], self.contact);
         let mask = nc.contact_mask(s.node as usize, v);
-        hold_both(touching, &s.normal, mask, v);
+        hold_both(touching, &normal, mask, v);
         touching
     }
 
@@ -293,8 +352,9 @@ impl<const D: usize> SolidWalls<D> {
             }
             let trial = momentum[n] / mass[n] + accel[n] * dt;
             let mut reached = trial;
-            *t = apply_wall_normal(&mut reached, &s.normal, walls, self.contact);
-            hold_both(*t, &s.normal, held[n], &mut reached);
+            let normal;
+            (*t, normal) = s.wall(&mut reached, walls, self.contact);
+            hold_both(*t, &normal, held[n], &mut reached);
             // What the walls take off (components they leave are kept exactly).
             accel[n] += (reached - trial) / dt;
         }
@@ -318,11 +378,25 @@ impl<const D: usize> SolidWalls<D> {
                 continue;
             }
             let v = &mut velocity[n];
-            match self.walls[s.solid as usize] {
-                WallKind::Slip => *v -= s.normal * v.dot(&s.normal),
-                WallKind::NoSlip => *v = Vector::<D>::zeros(),
-            }
-            hold_both(true, &s.normal, held[n], v);
+            let walls = self.walls[s.solid as usize];
+            let normal = match &s.corner {
+                // A corner holds the face its velocity presses on, if any.
+                Some(m) => {
+                    let (touching, normal) = apply_corner(v, &s.normal, m, walls);
+                    if !touching {
+                        continue;
+                    }
+                    normal
+                }
+                None => {
+                    match walls {
+                        WallKind::Slip => *v -= s.normal * v.dot(&s.normal),
+                        WallKind::NoSlip => *v = Vector::<D>::zeros(),
+                    }
+                    s.normal
+                }
+            };
+            hold_both(true, &normal, held[n], v);
         }
     }
 
@@ -349,5 +423,54 @@ impl<const D: usize> SolidWalls<D> {
             }
             _ => false,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The nearest velocity to `v` outside the open wedge `{w·n > 0, w·m > 0}`,
+    /// by search over a fine grid around `v`: the plain reference.
+    fn nearest_outside(v: Vector<2>, n: Vector<2>, m: Vector<2>) -> Vector<2> {
+        let (mut best, mut dist) = (v, f64::INFINITY);
+        let k = 800;
+        for i in -k..=k {
+            for j in -k..=k {
+                let w = v + Vector::<2>::new(i as f64, j as f64) * (4.0 / k as f64);
+                if (w.dot(&n) <= 1e-12 || w.dot(&m) <= 1e-12) && (w - v).norm() < dist {
+                    (best, dist) = (w, (w - v).norm());
+                }
+            }
+        }
+        best
+    }
+
+    /// At a dyke's upstream crest edge (faces: the 1:2 slope and the crest)
+    /// and an overfall's brink (the bed and the drop's face), a slip corner
+    /// keeps a velocity that leaves the solid's wedge and moves one that
+    /// enters it to the nearest velocity outside, as the reference finds it.
+    #[test]
+    fn a_corner_stops_what_enters_its_wedge_only() {
+        let slope = Vector::<2>::new(1.0, -2.0) / 5f64.sqrt();
+        let crest = Vector::<2>::new(0.0, -1.0);
+        let drop = Vector::<2>::new(-1.0, 0.0);
+        for (n, m) in [(slope, crest), (crest, drop)] {
+            for (vx, vy) in [(0.9, 0.2), (1.7, -3.5), (-0.5, -1.2), (1.0, -0.3), (0.3, 0.3), (-1.0, 0.5), (0.0, -1.0)] {
+                let v = Vector::<2>::new(vx, vy);
+                let mut w = v;
+                let (touching, face) = apply_corner(&mut w, &n, &m, WallKind::Slip);
+                let reference = nearest_outside(v, n, m);
+                assert!((w - reference).norm() < 0.01, "{v:?} at {n:?}/{m:?}: {w:?}, reference {reference:?}");
+                assert_eq!(touching, v.dot(&n) >= 0.0 && v.dot(&m) >= 0.0, "{v:?}");
+                assert!(face == n || face == m);
+                let mut z = v;
+                apply_corner(&mut z, &n, &m, WallKind::NoSlip);
+                assert_eq!(z == Vector::<2>::zeros(), touching, "no-slip: {v:?}");
+            }
+        }
+        // The brink: water leaving over the edge is free.
+        let mut v = Vector::<2>::new(1.2, -0.8);
+        assert!(!apply_corner(&mut v, &crest, &drop, WallKind::Slip).0);
     }
 }
