@@ -69,26 +69,24 @@ fn discharge_inflow_supplies_rho_q() {
     }
 }
 
-/// A frictionless channel fed by a discharge and held at its uniform depth
-/// downstream (q = 0.05 m²/s, 0.1 m deep at 0.5 m/s) stays uniform and
-/// quiet: the stream starts at the depth of the water next to the opening,
-/// and above the stream the opening is a wall. Started at the critical
-/// depth under a prescribed opening, the same channel ran at up to 2.4 m/s
-/// within 3 s (a standing eddy at the opening) and read its depth 1 % low.
-#[test]
-fn a_discharge_inflow_feeds_a_uniform_channel_quietly() {
-    let scene = Scene::from_toml_str(
+/// A frictionless channel 2 m long, cell 0.02 m, fed by q = 0.05 m²/s
+/// through a discharge inflow and held at `depth` by a hydrostatic outflow,
+/// its water starting uniform at that depth and q / depth, run 3 s; `extra`
+/// is appended to the scene (outputs, metrics).
+fn discharge_channel(depth: f64, extra: &str) -> Scene {
+    let u = 0.05 / depth;
+    Scene::from_toml_str(&format!(
         r#"
         name = "discharge-channel"
         [mesh]
         cell = 0.02
-        boxes = [{ min = [0.0, 0.0], max = [2.0, 0.3] }]
+        boxes = [{{ min = [0.0, 0.0], max = [2.0, 0.3] }}]
         [time]
         end = 3.0
         [[water]]
         min = [0.0, 0.0]
-        max = [2.0, 0.1]
-        velocity = [0.5, 0.0]
+        max = [2.0, {depth}]
+        velocity = [{u}, 0.0]
         [[inflow]]
         face = "left"
         min = [0.0, 0.0]
@@ -99,7 +97,23 @@ fn a_discharge_inflow_feeds_a_uniform_channel_quietly() {
         min = [2.0, 0.0]
         max = [2.0, 0.3]
         pressure = "hydrostatic"
-        level = 0.1
+        level = {depth}
+        {extra}"#
+    ))
+    .unwrap()
+}
+
+/// A frictionless channel fed by a discharge and held at its uniform depth
+/// downstream (q = 0.05 m²/s, 0.1 m deep at 0.5 m/s) stays uniform and
+/// quiet: the stream starts at the depth of the water next to the opening,
+/// and above the stream the opening is a wall. Started at the critical
+/// depth under a prescribed opening, the same channel ran at up to 2.4 m/s
+/// within 3 s (a standing eddy at the opening) and read its depth 1 % low.
+#[test]
+fn a_discharge_inflow_feeds_a_uniform_channel_quietly() {
+    let scene = discharge_channel(
+        0.1,
+        r#"
         [output]
         series = ["max_speed", "particles"]
         series_interval = 0.01
@@ -110,8 +124,7 @@ fn a_discharge_inflow_feeds_a_uniform_channel_quietly() {
         window = 1.0
         reference = 0.1
         "#,
-    )
-    .unwrap();
+    );
     let r = run(&scene);
     let depth = metric(&r, "depth");
     let fastest = r.series["max_speed"].iter().map(|s| s[1]).fold(0.0, f64::max);
@@ -132,32 +145,7 @@ fn a_discharge_inflow_feeds_a_uniform_channel_quietly() {
 #[test]
 fn a_discharge_inflow_between_grid_rows_is_quiet_at_its_opening() {
     let u = 0.05 / 0.095;
-    let scene = Scene::from_toml_str(&format!(
-        r#"
-        name = "discharge-channel"
-        [mesh]
-        cell = 0.02
-        boxes = [{{ min = [0.0, 0.0], max = [2.0, 0.3] }}]
-        [time]
-        end = 3.0
-        [[water]]
-        min = [0.0, 0.0]
-        max = [2.0, 0.095]
-        velocity = [{u}, 0.0]
-        [[inflow]]
-        face = "left"
-        min = [0.0, 0.0]
-        max = [0.0, 0.2]
-        discharge = 0.05
-        [[outflow]]
-        face = "right"
-        min = [2.0, 0.0]
-        max = [2.0, 0.3]
-        pressure = "hydrostatic"
-        level = 0.095
-        "#
-    ))
-    .unwrap();
+    let scene = discharge_channel(0.095, "");
     let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
     while sim.time() < 3.0 - 1e-9 {
         sim.step().unwrap();
