@@ -250,6 +250,9 @@ fn fast_step_matches_the_reference_step_with_solids_3d() {
 /// on the right, not the zero-pressure top (a free outfall, where a partly
 /// filled element is free surface; weighting a sliver of falling water with
 /// the whole element volume stopped the weir and dyke cases at 10–13 s).
+/// And only in the cells that reach below the outlet's level: above it the
+/// opening prescribes no pressure, and a wave crest there has a free
+/// surface (the F1 = 4 jump at cell y1/8 stopped at 5.6 s on one).
 #[test]
 fn only_openings_that_prescribe_a_pressure_integrate_their_column_as_filled() {
     let mut scene = Scene::from_toml_str(include_str!("../../cases/hydraulic-jump.toml")).unwrap();
@@ -260,12 +263,18 @@ fn only_openings_that_prescribe_a_pressure_integrate_their_column_as_filled() {
     let layers = &sim.geometry().outflows;
     let kinds: Vec<_> = outflows.iter().map(|o| o.pressure).collect();
     assert_eq!(kinds, [OutflowPressure::Hydrostatic, OutflowPressure::Zero]);
-    let marked = |i: usize| layers[i].inner.iter().filter(|&&c| sim.outlet[c * ns]).count();
-    // The top's corner cell is the right outlet's too.
-    let corner = layers[1].inner.iter().filter(|c| layers[0].inner.contains(c)).count();
-    assert!(!layers[0].inner.is_empty() && layers[1].inner.len() > corner);
-    assert_eq!(marked(0), layers[0].inner.len());
-    assert_eq!(marked(1), corner);
+    let marked = |sim: &Simulation<2>, i: usize| {
+        sim.geometry().outflows[i].inner.iter().filter(|&&c| sim.outlet[c * ns]).count()
+    };
+    // The column is 9 cells high; the level, 0.0949 m, lies in its second cell.
+    assert_eq!(layers[0].inner.len(), 9);
+    assert_eq!(marked(&sim, 0), 2);
+    assert_eq!(marked(&sim, 1), 0);
+    // A higher level marks more of the column; the top outfall none.
+    scene.outflow[0].level = Some(0.3);
+    let sim = Simulation::<2>::from_scene(&scene).unwrap();
+    assert_eq!(marked(&sim, 0), 6);
+    assert_eq!(marked(&sim, 1), 0);
 }
 
 /// Point shifting in the fast step against the reference step: the free

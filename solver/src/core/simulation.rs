@@ -146,23 +146,9 @@ impl<const D: usize> Simulation<D> {
         let rule =
             IntegrationRule { mixed: options.mixed, filled_volume: options.fill_threshold * ve, element_volume: ve };
         let threads = rayon::current_num_threads().max(1);
-        let (nodes, slots, ns) = (mesh.node_count(), mesh.element_slots(), simplices_per_cell(D));
+        let (nodes, slots) = (mesh.node_count(), mesh.element_slots());
         let solid_nodes = bounds.solids.nodes.len();
-        let mut outlet = vec![false; slots];
-        // The column next to an opening that prescribes a pressure is
-        // integrated as filled (its missing water left through the boundary).
-        // Next to a zero-pressure opening, a free outfall, a partly filled
-        // element is free surface, as anywhere else: weighting it with the
-        // whole element volume pushed nodes holding a sliver of a falling
-        // nappe at up to 10⁶ m/s² and stopped the weir and dyke cases.
-        for (layer, out) in geo.outflows.iter().zip(&bounds.outflows) {
-            if out.pressure == OutflowPressure::Zero {
-                continue;
-            }
-            for &c in &layer.inner {
-                outlet[c * ns..(c + 1) * ns].fill(true);
-            }
-        }
+        let outlet = vec![false; slots];
         let max_speed = particles.v.iter().map(|v| v.norm()).fold(0.0, f64::max);
         let initial = (particles.total_mass(), particles.len());
         let mut sim = Simulation {
@@ -198,6 +184,7 @@ impl<const D: usize> Simulation<D> {
             stage_times: None,
             geo,
         };
+        mark_outlet_columns(&sim.geo, &sim.bounds, &mut sim.outlet);
         sim.particles.sort_by_cell(&sim.geo.mesh, &mut sim.sort);
         sim
     }
@@ -389,6 +376,10 @@ impl<const D: usize> Simulation<D> {
             // The traction acts on nodes of cells holding water: active nodes.
             acc[0].force_nodes = acc[0].force_nodes.union(grid.active);
         }
+        if !bounds.outflows.is_empty() {
+            // The levels moved: the next step's classification follows them.
+            mark_outlet_columns(&self.geo, bounds, &mut self.outlet);
+        }
         if !bounds.friction.is_empty() {
             let (held, touching) = (&self.held, &self.solid_touching);
             bounds.friction.apply(&bounds.nodes, &grid.mass, &grid.momentum, held, touching, &mut acc[0].force, dt);
@@ -522,6 +513,33 @@ impl<const D: usize> Simulation<D> {
         if every > 0 && self.steps.is_multiple_of(every) {
             self.particles.sort_by_cell(&self.geo.mesh, &mut self.sort);
             self.locs.permute(self.sort.order());
+        }
+    }
+}
+
+/// Marks the column next to each opening that prescribes a pressure as
+/// integrated as filled (its missing water left through the boundary), but
+/// only the cells that reach below the opening's present level: above it the
+/// opening prescribes no pressure, and water there, a wave crest passing the
+/// outlet, has a free surface as anywhere else. Next to a zero-pressure
+/// opening, a free outfall, no cell is marked: weighting a partly filled
+/// element with the whole element volume pushed nodes holding a sliver of a
+/// falling nappe at up to 10⁶ m/s² and stopped the weir and dyke cases, and a
+/// wave crest at a hydrostatic outlet (the jump at F1 = 4, cell y1/8) the same.
+pub(crate) fn mark_outlet_columns<const D: usize>(geo: &Geometry<D>, bounds: &Boundaries<D>, outlet: &mut [bool]) {
+    let ns = simplices_per_cell(D);
+    let columns = || geo.outflows.iter().zip(&bounds.outflows).filter(|(_, o)| o.pressure != OutflowPressure::Zero);
+    // Cleared first: a corner cell can be in two openings' columns.
+    for (layer, _) in columns() {
+        for &c in &layer.inner {
+            outlet[c * ns..(c + 1) * ns].fill(false);
+        }
+    }
+    for (layer, out) in columns() {
+        for &c in &layer.inner {
+            if geo.mesh.cell_min(c)[1] < out.level {
+                outlet[c * ns..(c + 1) * ns].fill(true);
+            }
         }
     }
 }

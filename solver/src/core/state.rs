@@ -209,6 +209,7 @@ impl<const D: usize> Simulation<D> {
         for (o, st) in self.bounds.outflows.iter_mut().zip(&s.outflows) {
             o.restore(st);
         }
+        crate::core::simulation::mark_outlet_columns(&self.geo, &self.bounds, &mut self.outlet);
         let p = &mut self.particles;
         p.x = x;
         p.v = unflatten(&s.v);
