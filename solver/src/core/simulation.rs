@@ -376,7 +376,7 @@ impl<const D: usize> Simulation<D> {
             // The traction acts on nodes of cells holding water: active nodes.
             acc[0].force_nodes = acc[0].force_nodes.union(grid.active);
         }
-        if !bounds.outflows.is_empty() {
+        if bounds.outflows.iter().any(|o| o.pressure.level_moves()) {
             // The levels moved: the next step's classification follows them.
             mark_outlet_columns(&self.geo, bounds, &mut self.outlet);
         }

@@ -35,6 +35,13 @@ pub enum OutflowPressure {
     HydrostaticAbsorbing,
 }
 
+impl OutflowPressure {
+    /// True for the kinds whose level changes as the run goes on.
+    pub fn level_moves(self) -> bool {
+        matches!(self, OutflowPressure::HydrostaticFollowing | OutflowPressure::HydrostaticAbsorbing)
+    }
+}
+
 /// What an outflow opening prescribes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OutflowInput {
