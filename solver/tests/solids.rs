@@ -235,14 +235,39 @@ fn trapezoid_at_rest_holds_still_in_2d() {
     assert!(sim.mass_balance_error() < 1e-9);
 }
 
+/// Water at rest against the 1:1.5 banks in 3D (cell 0.02 m, 3 s) settles
+/// instead of stirring itself up: the largest point speed over the last
+/// second stays below 1e-3 m/s and below that of the first (the start's
+/// acoustic transient). A larger inertia for the nodes deep in a bank, the
+/// rule before, fed a mode along the bank that grew from 1.6e-3 m/s in the
+/// first second to 1.5e-2 m/s in the third (5.4e-4 m/s without it;
+/// docs/VALIDATION.md, "Trapezoid at rest, sixth round").
+#[test]
+fn trapezoid_at_rest_settles_in_3d() {
+    let scene = case("trapezoid-at-rest", &["dimension=3", "mesh.cell=0.02"]);
+    let mut sim = Simulation::<3>::from_scene(&scene).unwrap();
+    let (mut first, mut last): (f64, f64) = (0.0, 0.0);
+    while sim.time() < 3.0 {
+        sim.step().unwrap();
+        if sim.time() <= 1.0 {
+            first = first.max(sim.max_speed());
+        } else if sim.time() >= 2.0 {
+            last = last.max(sim.max_speed());
+        }
+    }
+    println!("largest speed {first:.2e} m/s over the first second, {last:.2e} m/s over the third");
+    assert!(last < 1e-3 && last < first, "{first}, {last}");
+    assert!(sim.mass_balance_error() < 1e-9);
+}
+
 /// The issue's target in full: at rest against sloped walls for 1 s, every
 /// element deeper than h/4 within 1 % of hydrostatic and no currents above
 /// 1e-3 m/s, in 2D and 3D. The 2D speed and the pressure off the banks are
 /// met (the default-run test above); the cut elements along the banks (a
-/// point or two in a sliver) read 3.9 % in 2D and 9.0 % in 3D, and the 3D
-/// speed, 9.3e-4 m/s at 1 s, is a trough of a motion that grows to
-/// 8.3e-3 m/s within 2–3 s (docs/VALIDATION.md, "Trapezoid at rest, fifth
-/// round"), so it is not in the default run.
+/// point or two in a sliver) read 3.8 % in 2D and 10.3 % in 3D, where the
+/// speed is 9.7e-4 m/s at 1 s after a start that peaks at 2.1e-3 m/s
+/// (docs/VALIDATION.md, "Trapezoid at rest, sixth round"), so it is not in
+/// the default run.
 #[test]
 #[ignore]
 fn trapezoid_at_rest() {

@@ -52,11 +52,6 @@ pub struct SolidNode<const D: usize> {
     pub surface: Vector<D>,
     /// Index of the solid.
     pub solid: u32,
-    /// The factor (at least 1) on the node's mass in its acceleration: its
-    /// share of the open volume around it, `Σ φ V_e / (D + 1)`, over the
-    /// share the water there gives it, `∫_open N dV` (see
-    /// [`SolidWalls::apply_to_accelerations`]).
-    pub inertia: f64,
 }
 
 /// The solids' walls of a run.
@@ -205,19 +200,6 @@ impl<const D: usize> SolidWalls<D> {
                 }
             }
         }
-        // Per node, its share of the open part of its cut elements as
-        // uncut elements would give it, `Σ φ V_e / (D + 1)`, and
-        // `∫_open N dV`, the share the water filling that part maps to it: a
-        // node deep in a solid has little of the second (the open part of its
-        // elements lies at their far side).
-        let (ve, share) = (mesh.element_volume(), 1.0 / (D as f64 + 1.0));
-        let (mut uniform, mut mapped) = (vec![0.0; nn], vec![0.0; nn]);
-        for (&(e, open), w) in cut_elements.iter().zip(&carving.open_weights) {
-            for (j, &n) in mesh.element_nodes(e as usize)[..=D].iter().enumerate() {
-                uniform[n] += open * ve * share;
-                mapped[n] += open * ve * w[j];
-            }
-        }
         let mut distance = vec![f64::INFINITY; nn];
         let mut nodes = Vec::new();
         for n in (0..nn).filter(|&n| near[n]) {
@@ -249,7 +231,6 @@ impl<const D: usize> SolidWalls<D> {
                 distance: p.distance,
                 surface: p.point,
                 solid: solid as u32,
-                inertia: if mapped[n] > 0.0 { (uniform[n] / mapped[n]).max(1.0) } else { 1.0 },
             });
         }
         let mut open_share = if cut_elements.is_empty() { Vec::new() } else { vec![1.0; mesh.element_slots()] };
@@ -318,14 +299,13 @@ impl<const D: usize> SolidWalls<D> {
     /// no-slip wall), and the axes the box walls hold stay held. A
     /// bilateral wall takes the normal part off `a`.
     ///
-    /// A node of cut elements moves with `(F + m g) / (s m)`, `s` its
-    /// [`SolidNode::inertia`]: its mass `m = Σ m_p N` is what gravity pulls
-    /// on (the balance of water at rest is that of `F + m g`), but a node
-    /// deep in a solid has little of it for the stiffness of the open volume
-    /// around it, and at the acoustic step it oscillated and grew (water at
-    /// rest on a 1:1.5 slope, from 2e-5 m/s at 0.03 s to 0.15 m/s at 0.15 s).
-    /// The factor gives it the inertia an uncut node with that open volume
-    /// has, so the time step's bound holds there too.
+    /// The node moves with `(F + m g) / m`, its own mass `m = Σ m_p N`, as
+    /// every other node. A larger inertia for nodes deep in a solid (an
+    /// earlier rule against an oscillation at the acoustic step, which the
+    /// shipped banks no longer show without it) fed a mode that grew along
+    /// a 3D bank at rest, likely because the next step forms the nodal
+    /// velocity from the points' momentum with the node's own mass
+    /// (docs/VALIDATION.md, "Trapezoid at rest, sixth round").
     #[allow(clippy::too_many_arguments)]
     pub fn apply_to_accelerations(
         &self,
@@ -344,7 +324,6 @@ impl<const D: usize> SolidWalls<D> {
                 continue;
             }
             let walls = self.walls[s.solid as usize];
-            accel[n] /= s.inertia;
             if self.contact == Contact::Bilateral {
                 *t = apply_wall_normal(&mut accel[n], &s.normal, walls, self.contact);
                 hold_both(*t, &s.normal, held[n], &mut accel[n]);
