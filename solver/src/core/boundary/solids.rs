@@ -5,7 +5,8 @@
 //! A cell wholly inside a solid has left the mesh; a cell the surface cuts
 //! stays and holds water on its open part (its elements count in the nodes'
 //! full volume with their open share, and its filled elements are
-//! integrated at their points, [`crate::core::force::cut_element_correction`]).
+//! integrated with their open volume `φ V_e`,
+//! [`crate::core::force::cut_element_correction`]).
 //! Every node of a present cell on or inside a solid's surface, and every
 //! node of a cut cell whose signed distance to a solid is at most `reach`
 //! (in cells; nodes inside the solid have negative distances), is a
