@@ -189,24 +189,27 @@ fn bad_solids_are_refused_naming_the_field() {
     }
 }
 
-/// Water at rest against sloped walls for 1 s, 2D at the shipped cell: no
-/// point moves faster than 1e-3 m/s, and the elements deeper than h/4 with
-/// no node under a bank's wall condition hold their pressure within 1 % of
-/// ρ g (h − y). Weighting a cut element's strain by its whole volume in the
-/// strain smoothing fed a current that grew to 2.5e-3 m/s here (5e-3 m/s by
-/// 2 s).
-#[test]
-fn trapezoid_at_rest_holds_still_in_2d() {
-    let scene = case("trapezoid-at-rest", &[]);
+/// The shipped banks moved 3.7 mm inwards (the same 1:1.5 slopes): a cut
+/// that leaves one-point slivers along them.
+const MOVED_BANKS: [&str; 2] = [
+    "solids.0.polygon=[[-0.1,-0.05],[0.4287,-0.05],[-0.0963,0.3]]",
+    "solids.1.polygon=[[1.1,-0.05],[1.1,0.29753],[0.5787,-0.05]]",
+];
+
+/// Water at rest in the trapezoid (2D) run for 1 s: the largest point speed
+/// on the way, and the largest pressure error against ρ g (h − y) of the
+/// elements deeper than h/4 with no node under a bank's wall condition and
+/// of those with one (the cut elements and the uncut ones beside them).
+fn trapezoid_at_rest_2d(overrides: &[&str]) -> (f64, f64, f64) {
+    let scene = case("trapezoid-at-rest", overrides);
     let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
     let mut vmax: f64 = 0.0;
     while sim.time() < 1.0 {
         sim.step().unwrap();
         vmax = vmax.max(sim.max_speed());
     }
+    assert!(sim.mass_balance_error() < 1e-9);
     let (parts, mesh) = (sim.particles(), sim.mesh());
-    // Elements with a node under the wall condition of a bank: its cut
-    // elements and the uncut ones beside them.
     let walled: std::collections::HashSet<usize> =
         sim.boundaries().solids.nodes.iter().map(|n| n.node as usize).collect();
     let at_bank = |e: usize| mesh.element_nodes(e)[..=2].iter().any(|n| walled.contains(n));
@@ -224,15 +227,83 @@ fn trapezoid_at_rest_holds_still_in_2d() {
             .map(|(_, [v, vy, vp])| (vp / v - rho_g * (surface - vy / v)).abs() / (rho_g * (surface - vy / v)))
             .fold(0.0, f64::max)
     };
-    let (inside, banks) = (errors(false), errors(true));
-    println!(
-        "largest speed {vmax:.2e} m/s; pressure error {:.3} % off the banks, {:.2} % at them",
-        inside * 100.0,
-        banks * 100.0
-    );
-    assert!(vmax < 1e-3, "{vmax}");
-    assert!(inside < 0.01, "{inside}");
-    assert!(sim.mass_balance_error() < 1e-9);
+    (vmax, errors(false), errors(true))
+}
+
+/// Water at rest against sloped walls for 1 s, 2D at the shipped cell, on
+/// the shipped banks and on the same banks moved by 3.7 mm: no point moves
+/// faster than 1e-3 m/s, and every element deeper than h/4 holds its
+/// pressure within 1 % of ρ g (h − y), along the banks too. Seeded with the
+/// pattern points that fall outside the banks, whose centroid is not the
+/// open part's, the cut elements read 3.8 % and 100 % (a one-point sliver
+/// pulled apart to the no-tension clamp; 2.9e-2 m/s); weighting a cut
+/// element's strain by its whole volume in the strain smoothing fed a
+/// current that grew to 2.5e-3 m/s (docs/VALIDATION.md, "Trapezoid at rest").
+#[test]
+fn trapezoid_at_rest_holds_still_in_2d() {
+    for (name, overrides) in [("shipped banks", &[][..]), ("banks moved by 3.7 mm", &MOVED_BANKS[..])] {
+        let (vmax, inside, banks) = trapezoid_at_rest_2d(overrides);
+        println!(
+            "{name}: largest speed {vmax:.2e} m/s; pressure error {:.3} % off the banks, {:.3} % at them",
+            inside * 100.0,
+            banks * 100.0
+        );
+        assert!(vmax < 1e-3, "{name}: {vmax}");
+        assert!(inside < 0.01 && banks < 0.01, "{name}: {inside}, {banks}");
+    }
+}
+
+/// Water seeded at rest in a cut element has its points' centroid at the
+/// centroid of the element's open part, found here by sampling the element
+/// on a fine lattice and keeping the samples outside the solids (the plain
+/// reference), for every cut element under the surface with enough samples
+/// to tell, on both cuts of the trapezoid's banks.
+#[test]
+fn water_in_a_cut_element_starts_centred_on_its_open_part() {
+    for overrides in [&[][..], &MOVED_BANKS[..]] {
+        let sim = Simulation::<2>::from_scene(&case("trapezoid-at-rest", overrides)).unwrap();
+        let (geo, parts) = (sim.geometry(), sim.particles());
+        let mesh = &geo.mesh;
+        let h = mesh.h;
+        let mut sums: std::collections::HashMap<usize, (nalgebra::Vector2<f64>, usize)> = Default::default();
+        for i in 0..parts.len() {
+            let e = mesh.locate(&parts.x[i]).unwrap().elem;
+            let s = sums.entry(e).or_insert((nalgebra::Vector2::zeros(), 0));
+            *s = (s.0 + parts.x[i], s.1 + 1);
+        }
+        let n = 200;
+        let mut checked = 0;
+        for &(e, phi) in &geo.carving.fractions {
+            let e = e as usize;
+            let nodes = mesh.element_nodes(e);
+            let v: Vec<_> = (0..3).map(|j| mesh.node_position(nodes[j])).collect();
+            if phi <= 0.0 || v.iter().any(|x| x[1] > 0.2 + 1e-9) {
+                continue;
+            }
+            let (mut c, mut k) = (nalgebra::Vector2::zeros(), 0);
+            // The centroids of the n² equal sub-triangles, up and down.
+            for i in 0..n {
+                for j in 0..n - i {
+                    for (off, fits) in [(1.0 / 3.0, true), (2.0 / 3.0, i + j + 2 <= n)] {
+                        let (a, b) = ((i as f64 + off) / n as f64, (j as f64 + off) / n as f64);
+                        let x = v[0] * (1.0 - a - b) + v[1] * a + v[2] * b;
+                        if fits && !geo.solids.iter().any(|s| s.contains(&x)) {
+                            c += x;
+                            k += 1;
+                        }
+                    }
+                }
+            }
+            let Some(&(sum, count)) = sums.get(&e) else { continue };
+            if k < 200 {
+                continue;
+            }
+            let (reference, seeded) = (c / k as f64, sum / count as f64);
+            assert!((seeded - reference).norm() < 0.01 * h, "element {e}: {seeded:?} against {reference:?}");
+            checked += 1;
+        }
+        assert!(checked > 50, "{checked} cut elements checked");
+    }
 }
 
 /// Water at rest against the 1:1.5 banks in 3D (cell 0.02 m, 3 s) settles
@@ -262,12 +333,10 @@ fn trapezoid_at_rest_settles_in_3d() {
 
 /// The target in full: at rest against sloped walls for 1 s, every
 /// element deeper than h/4 within 1 % of hydrostatic and no currents above
-/// 1e-3 m/s, in 2D and 3D. The 2D speed and the pressure off the banks are
-/// met (the default-run test above); the cut elements along the banks (a
-/// point or two in a sliver) read 3.8 % in 2D and 10.3 % in 3D, where the
-/// speed is 9.7e-4 m/s at 1 s after a start that peaks at 2.1e-3 m/s
-/// (docs/VALIDATION.md, "Trapezoid at rest, sixth round"), so it is not in
-/// the default run.
+/// 1e-3 m/s, in 2D and 3D. 2D is met (0.47 %, the default-run test above);
+/// in 3D the cut elements along the banks read 4.7 % at 1 s (largest speed
+/// 1.0e-4 m/s; docs/VALIDATION.md, "Trapezoid at rest, seventh round"), so
+/// it is not in the default run.
 #[test]
 #[ignore]
 fn trapezoid_at_rest() {

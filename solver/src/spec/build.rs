@@ -278,6 +278,66 @@ fn open_centroids<const D: usize>(
     parts.iter().filter(|(e, _)| !scales.contains_key(e)).map(|(_, &p)| p).collect()
 }
 
+/// Moves the points `(position, volume)` seeded in each cut element that
+/// the water box `[lo, hi]` covers so that their centroid is the centroid
+/// of the element's open part (`parts`, [`open_parts`]): the pattern is
+/// translated, and shrunk towards that centroid (by 3/4, 1/2, 1/4) where
+/// the translated points would enter a solid or leave the element; an
+/// element where none of these fits keeps its points.
+///
+/// Why: a point carries its weight to the nodes as `m_p N_j(x_p)` and its
+/// element's pressure is the hydrostatic one at the points' mean height.
+/// Water at rest over the open part balances at the nodes when these equal
+/// the open part's own integrals, `ρ g ∫ N_j` and the pressure at its
+/// centroid; both are linear in the position, so they do exactly when the
+/// points' centroid is the open part's. The pattern points that happen to
+/// fall outside a solid have some other centroid, and the nodes of the cut
+/// elements, light and deep in the solid, started out of balance: at rest on
+/// the shipped 1:1.5 banks the pressure then missed by 3.8 % after 1 s, and
+/// by 100 % with the banks moved by 3.7 mm, where a one-point sliver was
+/// pulled apart to the no-tension clamp (docs/VALIDATION.md, "Trapezoid at
+/// rest, seventh round").
+fn centre_on_open_parts<const D: usize>(
+    geo: &Geometry<D>,
+    parts: &std::collections::BTreeMap<usize, (Vector<D>, f64)>,
+    lo: &Vector<D>,
+    hi: &Vector<D>,
+    points: &mut [(Vector<D>, f64)],
+) {
+    if parts.is_empty() {
+        return;
+    }
+    let mesh = &geo.mesh;
+    let ns = simplices_per_cell(D);
+    let covered = |e: usize| {
+        let c = mesh.cell_min(e / ns);
+        let tol = 1e-9 * mesh.h;
+        (0..D).all(|d| c[d] >= lo[d] - tol && c[d] + mesh.h <= hi[d] + tol)
+    };
+    let mut groups: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
+    for (k, (x, _)) in points.iter().enumerate() {
+        if let Some(l) = mesh.locate(x).filter(|l| parts.contains_key(&l.elem) && covered(l.elem)) {
+            groups.entry(l.elem).or_default().push(k);
+        }
+    }
+    let open = |x: &Vector<D>, e: usize| {
+        mesh.locate(x).is_some_and(|l| l.elem == e) && !geo.solids.iter().any(|s| s.contains(x))
+    };
+    for (e, members) in groups {
+        let centre = parts[&e].0;
+        let mean = members.iter().fold(Vector::<D>::zeros(), |m, &k| m + points[k].0) / members.len() as f64;
+        let place = |k: usize, shrink: f64| centre + (points[k].0 - mean) * shrink;
+        let Some(shrink) = [1.0, 0.75, 0.5, 0.25].into_iter().find(|&f| members.iter().all(|&k| open(&place(k, f), e)))
+        else {
+            continue;
+        };
+        let placed: Vec<_> = members.iter().map(|&k| place(k, shrink)).collect();
+        for (&k, x) in members.iter().zip(placed) {
+            points[k].0 = x;
+        }
+    }
+}
+
 /// Time constant of the depth filter of a discharge inflow (s).
 pub const DISCHARGE_FOLLOW_TIME: f64 = 0.05;
 
@@ -363,6 +423,7 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         let v = w.velocity.as_ref().map_or(Vector::<D>::zeros(), |v| to_vector::<D>(v, 0.0));
         // A staircase keeps whole cells: only cut cells lose their solid part.
         let shapes: &[_] = if geometry.carving.fractions.is_empty() { &[] } else { &geometry.solids };
+        let mut points = Vec::new();
         let seeded = seed_box(mesh, lo, hi, ppe, |x, vol| {
             if shapes.iter().any(|s| s.contains(&x)) {
                 return;
@@ -372,9 +433,13 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
             } else {
                 mesh.locate(&x).and_then(|l| scales.get(&l.elem).copied()).unwrap_or(1.0)
             };
-            let rho = w.stress.density(&water, g, surface, x[1]);
-            particles.push(x, v, rho * vol * scale, rho);
+            points.push((x, vol * scale));
         });
+        centre_on_open_parts(&geometry, &parts, lo, hi, &mut points);
+        for &(x, vol) in &points {
+            let rho = w.stress.density(&water, g, surface, x[1]);
+            particles.push(x, v, rho * vol, rho);
+        }
         // Cut elements whose open part no pattern point reached: one point
         // at its centroid holding its open volume, if the body covers it.
         let mut seeded = seeded;
