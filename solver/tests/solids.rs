@@ -196,6 +196,13 @@ const MOVED_BANKS: [&str; 2] = [
     "solids.1.polygon=[[1.1,-0.05],[1.1,0.29753],[0.5787,-0.05]]",
 ];
 
+/// Steeper banks, 1:1.25, moved by 4.3 mm: slivers of a few thousandths
+/// of an element along them.
+const STEEP_BANKS: [&str; 2] = [
+    "solids.0.polygon=[[-0.1,-0.05],[0.4293,-0.05],[-0.0082,0.3],[-0.1,0.3]]",
+    "solids.1.polygon=[[1.1,-0.05],[1.1,0.3],[1.0168,0.3],[0.5793,-0.05]]",
+];
+
 /// Water at rest in the trapezoid (2D) run for 1 s: the largest point speed
 /// on the way, and the largest pressure error against ρ g (h − y) of the
 /// elements deeper than h/4 with no node under a bank's wall condition and
@@ -231,17 +238,21 @@ fn trapezoid_at_rest_2d(overrides: &[&str]) -> (f64, f64, f64) {
 }
 
 /// Water at rest against sloped walls for 1 s, 2D at the shipped cell, on
-/// the shipped banks and on the same banks moved by 3.7 mm: no point moves
-/// faster than 1e-3 m/s, and every element deeper than h/4 holds its
-/// pressure within 1 % of ρ g (h − y), along the banks too. Seeded with the
-/// pattern points that fall outside the banks, whose centroid is not the
-/// open part's, the cut elements read 3.8 % and 100 % (a one-point sliver
-/// pulled apart to the no-tension clamp; 2.9e-2 m/s); weighting a cut
-/// element's strain by its whole volume in the strain smoothing fed a
-/// current that grew to 2.5e-3 m/s (docs/VALIDATION.md, "Trapezoid at rest").
+/// the shipped banks, on the same banks moved by 3.7 mm and on steeper
+/// banks: no point moves faster than 1e-3 m/s, and every element deeper
+/// than h/4 holds its pressure within 1 % of ρ g (h − y), along the banks
+/// too (0.01 %, 0.05 % and 0.11 %). With the open parts of the cut elements
+/// measured on samples, the steeper banks read 99 % (a sliver pulled apart
+/// to the no-tension clamp; 4.3e-2 m/s); seeded with the pattern points
+/// that fall outside the banks, whose centroid is not the open part's, the
+/// first two read 3.8 % and 100 %; weighting a cut element's strain by its
+/// whole volume in the strain smoothing fed a current that grew to
+/// 2.5e-3 m/s (docs/VALIDATION.md, "Trapezoid at rest").
 #[test]
 fn trapezoid_at_rest_holds_still_in_2d() {
-    for (name, overrides) in [("shipped banks", &[][..]), ("banks moved by 3.7 mm", &MOVED_BANKS[..])] {
+    let scenes =
+        [("shipped banks", &[][..]), ("banks moved by 3.7 mm", &MOVED_BANKS[..]), ("1:1.25 banks", &STEEP_BANKS)];
+    for (name, overrides) in scenes {
         let (vmax, inside, banks) = trapezoid_at_rest_2d(overrides);
         println!(
             "{name}: largest speed {vmax:.2e} m/s; pressure error {:.3} % off the banks, {:.3} % at them",
@@ -333,10 +344,11 @@ fn trapezoid_at_rest_settles_in_3d() {
 
 /// The target in full: at rest against sloped walls for 1 s, every
 /// element deeper than h/4 within 1 % of hydrostatic and no currents above
-/// 1e-3 m/s, in 2D and 3D. 2D is met (0.47 %, the default-run test above);
-/// in 3D the cut elements along the banks read 4.7 % at 1 s (largest speed
-/// 1.0e-4 m/s; docs/VALIDATION.md, "Trapezoid at rest, seventh round"), so
-/// it is not in the default run.
+/// 1e-3 m/s, in 2D and 3D. 2D is met (0.01 %, the default-run test above);
+/// in 3D, where the open parts of the cut elements are still measured on
+/// samples, they read 4.7 % at 1 s (largest speed 1.0e-4 m/s;
+/// docs/VALIDATION.md, "Trapezoid at rest, eighth round"), so it is not in
+/// the default run.
 #[test]
 #[ignore]
 fn trapezoid_at_rest() {

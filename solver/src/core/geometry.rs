@@ -340,6 +340,57 @@ pub fn simplex_sample_count<const D: usize>() -> usize {
     SAMPLES[if D == 3 { 1 } else { 0 }]
 }
 
+/// The least exact open share an element keeps; below it the element is
+/// closed (share 0, no water seeded in it). Slivers of less than a
+/// thousandth of an element, kept open, held points that moved at 2–90 mm/s
+/// in water at rest while the rest stood still to 1e-5 m/s; closing them
+/// and those up to a hundredth undid the balance on some cuts (the
+/// pressure missed by 4–5 %; docs/VALIDATION.md, "Trapezoid at rest,
+/// eighth round").
+const MIN_OPEN_SHARE: f64 = 1e-3;
+
+/// The open share and the centroid of the open part of element `e`,
+/// exact, for a triangle with at most one polygon solid overlapping it
+/// ([`Shape::triangle_overlap`]); `None` otherwise (3D, several solids in
+/// one element, or no exact answer), and also where the exact share is
+/// further than a few sample spacings from the `sampled` one, a guard
+/// against an intersection gone wrong. The samples alone give a sliver's
+/// share and centroid to about a thousandth of the element, which is its
+/// whole size: its points then lump their weight and take their pressure
+/// where no water is, and the light nodes of the sliver, deep in the solid,
+/// are pushed along its surface (docs/VALIDATION.md, "Trapezoid at rest,
+/// eighth round").
+fn exact_open_part<const D: usize>(
+    mesh: &GridMesh<D>,
+    solids: &[Shape],
+    e: usize,
+    sampled: f64,
+) -> Option<(f64, Option<Vector<D>>)> {
+    if D != 2 {
+        return None;
+    }
+    let nodes = mesh.element_nodes(e);
+    let v: [Vector<D>; 3] = std::array::from_fn(|j| mesh.node_position(nodes[j]));
+    let tri = v.map(|x| [x[0], x[1]]);
+    let area = mesh.element_volume();
+    let mut overlaps = solids.iter().map(|s| s.triangle_overlap(tri)).filter(|o| o.is_none_or(|(a, _)| a > 0.0));
+    let (inside, at) = match (overlaps.next(), overlaps.next()) {
+        (None, _) => (0.0, [0.0; 2]),
+        (Some(Some(o)), None) => o,
+        _ => return None,
+    };
+    let phi = ((area - inside) / area).clamp(0.0, 1.0);
+    if (phi - sampled).abs() > 0.03 {
+        return None;
+    }
+    if phi < MIN_OPEN_SHARE {
+        return Some((0.0, None));
+    }
+    let centre = (v[0] + v[1] + v[2]) / 3.0;
+    let at = Vector::<D>::from_fn(|d, _| if d < 2 { at[d] } else { 0.0 });
+    Some((phi, Some((centre * area - at * inside) / (area - inside))))
+}
+
 /// Takes the solids out of the domain cells: a cell wholly inside a solid
 /// becomes absent; a cell the surface cuts stays, and the share of each of
 /// its elements outside every solid is measured on samples of the element
@@ -390,13 +441,15 @@ fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: Solid
             carving.cut[c] = true;
             for (s, &o) in open.iter().enumerate() {
                 let e = c * ns + s;
-                carving.fractions.push((e as u32, o as f64 / per_element as f64));
+                let sampled = (o as f64 / per_element as f64, (o > 0).then(|| sums[s] / o as f64));
+                let (phi, centroid) = exact_open_part(mesh, solids, e, sampled.0).unwrap_or(sampled);
+                carving.fractions.push((e as u32, phi));
                 // The open centroid's weights in the element (its centroid's if
                 // nothing is open or the centroid falls outside it, a solid
                 // not convex there).
                 let mut w = [0.0; MAX_NODES];
                 w[..=D].fill(1.0 / (D as f64 + 1.0));
-                if let Some(l) = (o > 0).then(|| mesh.locate(&(sums[s] / o as f64))).flatten() {
+                if let Some(l) = centroid.and_then(|x| mesh.locate(&x)) {
                     if l.elem == e {
                         w = l.weights;
                     }

@@ -6,7 +6,8 @@
 //! `parry3d-f64` for closed triangulated surfaces); nothing here walks a
 //! polygon by hand except the checks that a polygon is simple (parry's
 //! segment intersection test over the pairs of edges) and its orientation
-//! (the sign of its area).
+//! (the sign of its area), and the clipping of a polygon by a triangle for
+//! the exact open part of a cut element ([`Shape::triangle_overlap`]).
 //!
 //! * A [`Polygon`] is a simple polygon in the (x, y) plane, stored
 //!   counter-clockwise (the solid on the left of each edge, parry's outward
@@ -326,6 +327,52 @@ impl Shape {
         Some(faces.map(|f| Vector::<D>::from_fn(|i, _| if i < 2 { f[i] } else { 0.0 })))
     }
 
+    /// The part of the triangle `tri` inside a polygon solid: its area and
+    /// centroid, exact. `None` for a triangle surface.
+    ///
+    /// The polygon is clipped by the triangle's three half-planes
+    /// (Sutherland–Hodgman). A concave polygon can come out as one loop
+    /// with edges that run along a side of the triangle and back; they
+    /// enclose nothing, so the area and the first moment of the loop are
+    /// those of the intersection. Written here because parry's
+    /// `polygons_intersection_points` returned the whole triangle for one
+    /// crossing a concave corner (the test below).
+    pub fn triangle_overlap(&self, tri: [[f64; 2]; 3]) -> Option<(f64, [f64; 2])> {
+        let Shape::Polygon(p) = self else { return None };
+        let mut t: Vec<V2> = tri.iter().map(|v| V2::new(v[0], v[1])).collect();
+        if twice_area(&t) < 0.0 {
+            t.swap(1, 2);
+        }
+        let mut poly = p.vertices.clone();
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            let side = |x: V2| (b - a).perp_dot(x - a);
+            let input = std::mem::take(&mut poly);
+            for i in 0..input.len() {
+                let (u, w) = (input[i], input[(i + 1) % input.len()]);
+                let (su, sw) = (side(u), side(w));
+                if su >= 0.0 {
+                    poly.push(u);
+                }
+                if (su >= 0.0) != (sw >= 0.0) {
+                    poly.push(u + (w - u) * (su / (su - sw)));
+                }
+            }
+        }
+        let (mut a2, mut m) = (0.0, V2::ZERO);
+        for i in 0..poly.len() {
+            let (u, w) = (poly[i], poly[(i + 1) % poly.len()]);
+            let c = u.perp_dot(w);
+            a2 += c;
+            m += (u + w) * c;
+        }
+        if a2 <= 0.0 {
+            return Some((0.0, [0.0; 2]));
+        }
+        let c = m / (3.0 * a2);
+        Some((0.5 * a2, [c.x, c.y]))
+    }
+
     /// Whether `x` is inside the solid.
     pub fn contains<const D: usize>(&self, x: &Vector<D>) -> bool {
         self.project(x).inside
@@ -480,5 +527,58 @@ mod tests {
             vec![[0, 2, 1], [0, 1, 3], [0, 3, 2]],
         );
         assert!(open.is_err(), "{open:?}");
+    }
+
+    /// The part of a triangle inside a polygon, against the plain reference:
+    /// the centroids of the n² equal sub-triangles of a lattice that fall
+    /// inside (area and centroid), for triangles cut by a slope, by a
+    /// concave corner, wholly inside and wholly outside, in both windings.
+    #[test]
+    fn a_triangle_overlap_is_the_sampled_one() {
+        let slope =
+            Shape::Polygon(Polygon::new(&[[-0.1, -0.05], [0.4293, -0.05], [-0.0082, 0.3], [-0.1, 0.3]]).unwrap());
+        let ell = Shape::Polygon(
+            Polygon::new(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [1.0, 1.0], [1.0, 2.0], [0.0, 2.0]]).unwrap(),
+        );
+        let cases = [
+            (&slope, [[0.27, 0.06], [0.28, 0.07], [0.27, 0.07]]),
+            (&slope, [[0.27, 0.06], [0.28, 0.06], [0.28, 0.07]]),
+            (&slope, [[0.3, 0.0], [0.31, 0.0], [0.31, 0.01]]),
+            (&ell, [[0.5, 0.5], [1.5, 1.5], [0.8, 1.6]]),
+            (&ell, [[0.9, 0.9], [1.2, 0.9], [1.2, 1.2]]),
+            (&ell, [[0.1, 0.1], [0.3, 0.1], [0.1, 0.3]]),
+            (&ell, [[1.5, 1.5], [1.9, 1.5], [1.5, 1.9]]),
+        ];
+        for (shape, tri) in cases {
+            for tri in [tri, [tri[0], tri[2], tri[1]]] {
+                let (area, centroid) = shape.triangle_overlap(tri).unwrap();
+                let v: Vec<Vector<2>> = tri.iter().map(|p| v2(p[0], p[1])).collect();
+                let whole = 0.5 * ((v[1] - v[0]).perp(&(v[2] - v[0]))).abs();
+                let n = 400;
+                let (mut k, mut sum) = (0usize, Vector::<2>::zeros());
+                for i in 0..n {
+                    for j in 0..n - i {
+                        for (off, fits) in [(1.0 / 3.0, true), (2.0 / 3.0, i + j + 2 <= n)] {
+                            let (a, b) = ((i as f64 + off) / n as f64, (j as f64 + off) / n as f64);
+                            let x = v[0] * (1.0 - a - b) + v[1] * a + v[2] * b;
+                            if fits && shape.contains(&x) {
+                                k += 1;
+                                sum += x;
+                            }
+                        }
+                    }
+                }
+                let sampled = whole * k as f64 / (n * n) as f64;
+                assert!((area - sampled).abs() <= 0.01 * whole, "{tri:?}: {area} against {sampled}");
+                if k > 1000 {
+                    let c = sum / k as f64;
+                    let size = (v[1] - v[0]).norm();
+                    assert!(
+                        (v2(centroid[0], centroid[1]) - c).norm() <= 0.01 * size,
+                        "{tri:?}: {centroid:?} against {c:?}"
+                    );
+                }
+            }
+        }
     }
 }
