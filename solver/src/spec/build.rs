@@ -433,7 +433,11 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
             } else {
                 mesh.locate(&x).and_then(|l| scales.get(&l.elem).copied()).unwrap_or(1.0)
             };
-            points.push((x, vol * scale));
+            // A closed element (open share 0) holds no water, even where a
+            // pattern point of it falls outside the solids.
+            if scale > 0.0 {
+                points.push((x, vol * scale));
+            }
         });
         centre_on_open_parts(&geometry, &parts, lo, hi, &mut points);
         for &(x, vol) in &points {
