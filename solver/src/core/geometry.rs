@@ -393,10 +393,12 @@ fn exact_open_part<const D: usize>(
 
 /// Takes the solids out of the domain cells: a cell wholly inside a solid
 /// becomes absent; a cell the surface cuts stays, and the share of each of
-/// its elements outside every solid is measured on samples of the element
-/// ([`simplex_samples`]; with [`SolidMethod::Staircase`] the cell's centre
-/// decides instead). A cell whose centre lies farther from every surface
-/// than half its diagonal is decided by its centre alone.
+/// its elements outside every solid, and the centroid of that open part,
+/// are measured on samples of the element ([`simplex_samples`]) and then
+/// made exact where they can be ([`exact_open_part`]: 2D, one polygon per
+/// triangle); with [`SolidMethod::Staircase`] the cell's centre decides
+/// instead. A cell whose centre lies farther from every surface than half
+/// its diagonal is decided by its centre alone.
 fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: SolidMethod) -> Carving {
     if solids.is_empty() {
         return Carving::default();
