@@ -203,13 +203,27 @@ const STEEP_BANKS: [&str; 2] = [
     "solids.1.polygon=[[1.1,-0.05],[1.1,0.3],[1.0168,0.3],[0.5793,-0.05]]",
 ];
 
-/// Water at rest in the trapezoid (2D) run for 1 s: the largest point speed
-/// on the way, and the largest pressure error against ρ g (h − y) of the
-/// elements deeper than h/4 with no node under a bank's wall condition and
-/// of those with one (the cut elements and the uncut ones beside them).
-fn trapezoid_at_rest_2d(overrides: &[&str]) -> (f64, f64, f64) {
+/// The shipped banks moved 1.3 mm inwards: in 3D, slivers of a few
+/// thousandths of an element around nodes deep in the banks.
+const THIN_CUT_BANKS: [&str; 2] = [
+    "solids.0.polygon=[[-0.1,-0.05],[0.4263,-0.05],[-0.0987,0.3],[-0.1,0.3]]",
+    "solids.1.polygon=[[1.1,-0.05],[1.1,0.29913],[0.5763,-0.05]]",
+];
+
+/// Low 1:3 banks, moved by 2 mm, their tops under the water.
+const LOW_BANKS: [&str; 2] = [
+    "solids.0.polygon=[[-0.1,-0.05],[0.427,-0.05],[-0.1,0.12567]]",
+    "solids.1.polygon=[[1.1,-0.05],[1.1,0.12433],[0.577,-0.05]]",
+];
+
+/// Water at rest in the trapezoid run for 1 s (2D, or 3D one cell thick):
+/// the largest point speed on the way, and the largest pressure error
+/// against ρ g (h − y) of the elements deeper than h/4 with no node under a
+/// bank's wall condition and of those with one (the cut elements and the
+/// uncut ones beside them).
+fn trapezoid_at_rest_in<const D: usize>(overrides: &[&str]) -> (f64, f64, f64) {
     let scene = case("trapezoid-at-rest", overrides);
-    let mut sim = Simulation::<2>::from_scene(&scene).unwrap();
+    let mut sim = Simulation::<D>::from_scene(&scene).unwrap();
     let mut vmax: f64 = 0.0;
     while sim.time() < 1.0 {
         sim.step().unwrap();
@@ -219,7 +233,7 @@ fn trapezoid_at_rest_2d(overrides: &[&str]) -> (f64, f64, f64) {
     let (parts, mesh) = (sim.particles(), sim.mesh());
     let walled: std::collections::HashSet<usize> =
         sim.boundaries().solids.nodes.iter().map(|n| n.node as usize).collect();
-    let at_bank = |e: usize| mesh.element_nodes(e)[..=2].iter().any(|n| walled.contains(n));
+    let at_bank = |e: usize| mesh.element_nodes(e)[..=D].iter().any(|n| walled.contains(n));
     let mut groups: std::collections::HashMap<usize, [f64; 3]> = Default::default();
     for i in 0..parts.len() {
         let elem = mesh.locate(&parts.x[i]).unwrap().elem;
@@ -253,7 +267,7 @@ fn trapezoid_at_rest_holds_still_in_2d() {
     let scenes =
         [("shipped banks", &[][..]), ("banks moved by 3.7 mm", &MOVED_BANKS[..]), ("1:1.25 banks", &STEEP_BANKS)];
     for (name, overrides) in scenes {
-        let (vmax, inside, banks) = trapezoid_at_rest_2d(overrides);
+        let (vmax, inside, banks) = trapezoid_at_rest_in::<2>(overrides);
         println!(
             "{name}: largest speed {vmax:.2e} m/s; pressure error {:.3} % off the banks, {:.3} % at them",
             inside * 100.0,
@@ -342,21 +356,29 @@ fn trapezoid_at_rest_settles_in_3d() {
     assert!(sim.mass_balance_error() < 1e-9);
 }
 
-/// The issue's target in full: at rest against sloped walls for 1 s, every
-/// element deeper than h/4 within 1 % of hydrostatic and no currents above
-/// 1e-3 m/s, in 2D and 3D. 2D is met (0.01 %, the default-run test above);
-/// in 3D, where the open parts of the cut elements are still measured on
-/// samples, they read 4.7 % at 1 s (largest speed 1.0e-4 m/s;
-/// docs/VALIDATION.md, "Trapezoid at rest, eighth round"), so it is not in
-/// the default run.
+/// The same in 3D (one cell thick), at the shipped cell: every element
+/// deeper than h/4 within 1 % of ρ g (h − y), no point faster than 1e-3 m/s,
+/// on the shipped banks, on banks whose cut leaves slivers around nodes
+/// deep in them, and on low 1:3 banks (0.013 %, 0.25 % and 0.014 %). With
+/// the open parts of the cut elements measured on samples the shipped
+/// banks read 4.7 %; exact, with the light nodes deep in the banks free,
+/// the other two read 24 % and broke down. Steeper banks (1:1.25, moved by
+/// 4.3 mm) still miss in 3D (7 %; docs/VALIDATION.md, "Trapezoid at rest,
+/// ninth round"). About 1 min each on one core.
 #[test]
-#[ignore]
-fn trapezoid_at_rest() {
-    for dim in ["2", "3"] {
-        let r = run(&case("trapezoid-at-rest", &[&format!("dimension={dim}")]));
-        let (err, vmax) = (metric(&r, "hydrostatic_error"), metric(&r, "max_speed"));
-        println!("{dim}D: hydrostatic error {:.2} %, largest speed {vmax:.2e} m/s", err * 100.0);
-        assert!(err < 0.01 && vmax < 1e-3, "{dim}D: {err}, {vmax}");
+fn trapezoid_at_rest_holds_still_in_3d() {
+    let scenes =
+        [("shipped banks", &[][..]), ("banks moved by 1.3 mm", &THIN_CUT_BANKS[..]), ("low 1:3 banks", &LOW_BANKS)];
+    for (name, overrides) in scenes {
+        let o: Vec<&str> = std::iter::once("dimension=3").chain(overrides.iter().copied()).collect();
+        let (vmax, inside, banks) = trapezoid_at_rest_in::<3>(&o);
+        println!(
+            "{name}: largest speed {vmax:.2e} m/s; pressure error {:.3} % off the banks, {:.3} % at them",
+            inside * 100.0,
+            banks * 100.0
+        );
+        assert!(vmax < 1e-3, "{name}: {vmax}");
+        assert!(inside < 0.01 && banks < 0.01, "{name}: {inside}, {banks}");
     }
 }
 

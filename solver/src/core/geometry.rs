@@ -341,62 +341,75 @@ pub fn simplex_sample_count<const D: usize>() -> usize {
 }
 
 /// The least exact open share an element keeps; below it the element is
-/// closed (share 0, no water seeded in it). Slivers of less than a
-/// thousandth of an element, kept open, held points that moved at 2–90 mm/s
-/// in water at rest while the rest stood still to 1e-5 m/s; closing them
-/// and those up to a hundredth undid the balance on some cuts (the
-/// pressure missed by 4–5 %; docs/VALIDATION.md, "Trapezoid at rest,
-/// eighth round").
-const MIN_OPEN_SHARE: f64 = 1e-3;
+/// closed (share 0, no water seeded in it). With the light nodes deep in a
+/// solid free (before [`crate::core::boundary::solids::LIGHT_SUPPORT`]),
+/// slivers under a thousandth of an element, kept open, held points that
+/// moved at 2–90 mm/s in 2D water at rest, so those were closed; in 3D that
+/// closing left the nodes beside them out of balance (4.4 % on one cut,
+/// with the light nodes held; 0.25 % closing only under 1e-4). Closing
+/// nothing let one point of that cut run at 0.16 m/s; closing up to a
+/// hundredth undid the balance in 2D (docs/VALIDATION.md, "Trapezoid at
+/// rest, eighth round" and "ninth round").
+const MIN_OPEN_SHARE: f64 = 1e-4;
 
 /// The open share and the centroid of the open part of element `e`,
-/// exact, for a triangle with at most one polygon solid overlapping it
-/// ([`Shape::triangle_overlap`]); `None` otherwise (3D, several solids in
-/// one element, or no exact answer), and also where the exact share is
-/// further than a few sample spacings from the `sampled` one, a guard
-/// against an intersection gone wrong. The samples alone give a sliver's
-/// share and centroid to about a thousandth of the element, which is its
-/// whole size: its points then lump their weight and take their pressure
-/// where no water is, and the light nodes of the sliver, deep in the solid,
-/// are pushed along its surface (docs/VALIDATION.md, "Trapezoid at rest,
-/// eighth round").
+/// exact, for an element that at most one polygon solid overlaps (a
+/// triangle, [`Shape::triangle_overlap`]; a tetrahedron and a polygon
+/// extruded along z, [`Shape::tetrahedron_overlap`]); `None` otherwise
+/// (several solids in one element, a triangle surface, or no exact
+/// answer), and also where the exact share is further than two rows of
+/// samples from the `sampled` one, a guard against an intersection gone
+/// wrong (a closer guard, 0.03, turned away a third of the exact 3D shares
+/// of a 1:1 slope that runs along the sample rows). An overlap below a
+/// round-off of the element (a solid that only touches it along a face)
+/// does not count. The samples alone give a
+/// sliver's share and centroid to about a thousandth of the element, which
+/// is its whole size: its points then lump their weight and take their
+/// pressure where no water is, and the light nodes of the sliver, deep in
+/// the solid, are pushed along its surface (docs/VALIDATION.md, "Trapezoid
+/// at rest, eighth round").
 fn exact_open_part<const D: usize>(
     mesh: &GridMesh<D>,
     solids: &[Shape],
     e: usize,
     sampled: f64,
 ) -> Option<(f64, Option<Vector<D>>)> {
-    if D != 2 {
-        return None;
-    }
     let nodes = mesh.element_nodes(e);
-    let v: [Vector<D>; 3] = std::array::from_fn(|j| mesh.node_position(nodes[j]));
-    let tri = v.map(|x| [x[0], x[1]]);
-    let area = mesh.element_volume();
-    let mut overlaps = solids.iter().map(|s| s.triangle_overlap(tri)).filter(|o| o.is_none_or(|(a, _)| a > 0.0));
+    let v: Vec<Vector<D>> = (0..=D).map(|j| mesh.node_position(nodes[j])).collect();
+    let whole = mesh.element_volume();
+    let overlap = |s: &Shape| -> Option<(f64, [f64; 3])> {
+        if D == 2 {
+            let (a, c) = s.triangle_overlap(std::array::from_fn(|j| [v[j][0], v[j][1]]))?;
+            Some((a, [c[0], c[1], 0.0]))
+        } else {
+            s.tetrahedron_overlap(std::array::from_fn(|j| [v[j][0], v[j][1], v[j][2]]))
+        }
+    };
+    let mut overlaps = solids.iter().map(overlap).filter(|o| o.is_none_or(|(a, _)| a > 1e-12 * whole));
     let (inside, at) = match (overlaps.next(), overlaps.next()) {
-        (None, _) => (0.0, [0.0; 2]),
+        (None, _) => (0.0, [0.0; 3]),
         (Some(Some(o)), None) => o,
         _ => return None,
     };
-    let phi = ((area - inside) / area).clamp(0.0, 1.0);
-    if (phi - sampled).abs() > 0.03 {
+    let phi = ((whole - inside) / whole).clamp(0.0, 1.0);
+    // A plane through a row of samples flips the whole row (1/k of them).
+    if (phi - sampled).abs() > 2.0 / simplex_sample_count::<D>() as f64 {
         return None;
     }
     if phi < MIN_OPEN_SHARE {
         return Some((0.0, None));
     }
-    let centre = (v[0] + v[1] + v[2]) / 3.0;
-    let at = Vector::<D>::from_fn(|d, _| if d < 2 { at[d] } else { 0.0 });
-    Some((phi, Some((centre * area - at * inside) / (area - inside))))
+    let centre = v.iter().sum::<Vector<D>>() / (D as f64 + 1.0);
+    let at = Vector::<D>::from_fn(|d, _| at[d]);
+    Some((phi, Some((centre * whole - at * inside) / (whole - inside))))
 }
 
 /// Takes the solids out of the domain cells: a cell wholly inside a solid
 /// becomes absent; a cell the surface cuts stays, and the share of each of
 /// its elements outside every solid, and the centroid of that open part,
 /// are measured on samples of the element ([`simplex_samples`]) and then
-/// made exact where they can be ([`exact_open_part`]: 2D, one polygon per
-/// triangle); with [`SolidMethod::Staircase`] the cell's centre decides
+/// made exact where they can be ([`exact_open_part`]: one polygon per
+/// element); with [`SolidMethod::Staircase`] the cell's centre decides
 /// instead. A cell whose centre lies farther from every surface than half
 /// its diagonal is decided by its centre alone.
 fn carve<const D: usize>(mesh: &mut GridMesh<D>, solids: &[Shape], method: SolidMethod) -> Carving {

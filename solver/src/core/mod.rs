@@ -16,6 +16,7 @@
 //! | [`water`] | the fluid's rules: equation of state, cavitation, free surface, viscous stress |
 //! | [`timestep`] | the CFL and viscous bounds |
 //! | [`mesh`], [`geometry`] | the Kuhn-split grid; the domain and the boundary layers |
+//! | [`solids`], [`clip`] | solid shapes and their queries; exact cut volumes of 3D elements |
 //! | [`particles`], [`seeding`] | material points; where they start |
 //! | [`fields`], [`locations`], [`unchecked`] | nodal and element fields, kept point locations, unchecked access |
 //! | [`timing`] | optional wall-clock timing of the stages |
@@ -26,6 +27,7 @@
 //! [`crate::run`]'s business.
 
 pub mod boundary;
+pub mod clip;
 pub mod fields;
 pub mod force;
 pub mod geometry;

@@ -6,8 +6,9 @@
 //! `parry3d-f64` for closed triangulated surfaces); nothing here walks a
 //! polygon by hand except the checks that a polygon is simple (parry's
 //! segment intersection test over the pairs of edges) and its orientation
-//! (the sign of its area), and the clipping of a polygon by a triangle for
-//! the exact open part of a cut element ([`Shape::triangle_overlap`]).
+//! (the sign of its area), and the clipping of a polygon by a triangle, and
+//! of a tetrahedron by a polygon's prisms, for the exact open part of a cut
+//! element ([`Shape::triangle_overlap`], [`Shape::tetrahedron_overlap`]).
 //!
 //! * A [`Polygon`] is a simple polygon in the (x, y) plane, stored
 //!   counter-clockwise (the solid on the left of each edge, parry's outward
@@ -29,6 +30,9 @@ use parry3d_f64::math::Vector as V3;
 use parry3d_f64::query::PointQueryWithLocation as _;
 use parry3d_f64::shape::{TriMesh, TriMeshFlags, TrianglePointLocation};
 
+use nalgebra::Vector3;
+
+use crate::core::clip::ConvexPolyhedron;
 use crate::core::mesh::Vector;
 
 /// Why a shape cannot be built.
@@ -58,6 +62,10 @@ pub struct Polygon {
     vertices: Vec<V2>,
     /// Per vertex: the solid is convex there (a re-entrant corner of the water).
     convex: Vec<bool>,
+    /// A triangulation (parry's), each triangle counter-clockwise: the
+    /// convex pieces [`Shape::tetrahedron_overlap`] clips a 3D element by.
+    /// Empty if parry finds none.
+    triangles: Vec<[V2; 3]>,
 }
 
 impl std::fmt::Debug for Polygon {
@@ -125,7 +133,22 @@ impl Polygon {
             .collect();
         let indices = (0..n as u32).map(|i| [i, (i + 1) % n as u32]).collect();
         let line = Polyline::new(v.clone(), Some(indices));
-        Ok(Polygon { line, vertices: v, convex })
+        let triangles = TriMesh2::from_polygon(v.clone())
+            .map(|t| {
+                t.indices()
+                    .iter()
+                    .map(|i| {
+                        let [a, b, c] = i.map(|k| v[k as usize]);
+                        if (b - a).perp_dot(c - a) < 0.0 {
+                            [a, c, b]
+                        } else {
+                            [a, b, c]
+                        }
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        Ok(Polygon { line, vertices: v, convex, triangles })
     }
 
     /// The vertices, counter-clockwise.
@@ -373,6 +396,60 @@ impl Shape {
         Some((0.5 * a2, [c.x, c.y]))
     }
 
+    /// The part of the tetrahedron `tet` inside a polygon solid extruded
+    /// along z: its volume and centroid, exact. `None` for a triangle
+    /// surface, or a polygon parry could not triangulate.
+    ///
+    /// The polygon's triangles are disjoint convex prisms; the tetrahedron
+    /// is clipped by the three side planes of each prism it meets
+    /// ([`ConvexPolyhedron`]), and the pieces are summed.
+    pub fn tetrahedron_overlap(&self, tet: [[f64; 3]; 4]) -> Option<(f64, [f64; 3])> {
+        let Shape::Polygon(p) = self else { return None };
+        if p.triangles.is_empty() {
+            return None;
+        }
+        let v = tet.map(|x| Vector3::new(x[0], x[1], x[2]));
+        let (lo, hi) = v.iter().fold(([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]), |(lo, hi), x| {
+            ([lo[0].min(x.x), lo[1].min(x.y)], [hi[0].max(x.x), hi[1].max(x.y)])
+        });
+        let whole = ConvexPolyhedron::tetrahedron(v).volume_and_moment();
+        let (mut volume, mut moment) = (0.0, Vector3::zeros());
+        for t in &p.triangles {
+            if t.iter().all(|c| c.x < lo[0]) || t.iter().all(|c| c.x > hi[0]) {
+                continue;
+            }
+            if t.iter().all(|c| c.y < lo[1]) || t.iter().all(|c| c.y > hi[1]) {
+                continue;
+            }
+            // The three side planes, each with the prism on its positive side.
+            let planes = (0..3).map(|k| {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                let n = Vector3::new(a.y - b.y, b.x - a.x, 0.0);
+                (n, n.x * a.x + n.y * a.y)
+            });
+            let sides: Vec<[f64; 4]> = planes.clone().map(|(n, c)| v.map(|x| n.dot(&x) - c)).collect();
+            if sides.iter().any(|s| s.iter().all(|&s| s <= 0.0)) {
+                continue;
+            }
+            let (dv, dm) = if sides.iter().all(|s| s.iter().all(|&s| s >= 0.0)) {
+                whole
+            } else {
+                let mut piece = ConvexPolyhedron::tetrahedron(v);
+                for (n, c) in planes {
+                    piece.clip(n, c);
+                }
+                piece.volume_and_moment()
+            };
+            volume += dv;
+            moment += dm;
+        }
+        if volume <= 0.0 {
+            return Some((0.0, [0.0; 3]));
+        }
+        let c = moment / volume;
+        Some((volume, [c.x, c.y, c.z]))
+    }
+
     /// Whether `x` is inside the solid.
     pub fn contains<const D: usize>(&self, x: &Vector<D>) -> bool {
         self.project(x).inside
@@ -529,17 +606,23 @@ mod tests {
         assert!(open.is_err(), "{open:?}");
     }
 
+    /// The overlap tests' solids: a 1:1.25 bank and an L with a concave corner.
+    fn slope_and_ell() -> (Shape, Shape) {
+        let slope =
+            Shape::Polygon(Polygon::new(&[[-0.1, -0.05], [0.4293, -0.05], [-0.0082, 0.3], [-0.1, 0.3]]).unwrap());
+        let ell = Shape::Polygon(
+            Polygon::new(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [1.0, 1.0], [1.0, 2.0], [0.0, 2.0]]).unwrap(),
+        );
+        (slope, ell)
+    }
+
     /// The part of a triangle inside a polygon, against the plain reference:
     /// the centroids of the n² equal sub-triangles of a lattice that fall
     /// inside (area and centroid), for triangles cut by a slope, by a
     /// concave corner, wholly inside and wholly outside, in both windings.
     #[test]
     fn a_triangle_overlap_is_the_sampled_one() {
-        let slope =
-            Shape::Polygon(Polygon::new(&[[-0.1, -0.05], [0.4293, -0.05], [-0.0082, 0.3], [-0.1, 0.3]]).unwrap());
-        let ell = Shape::Polygon(
-            Polygon::new(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [1.0, 1.0], [1.0, 2.0], [0.0, 2.0]]).unwrap(),
-        );
+        let (slope, ell) = slope_and_ell();
         let cases = [
             (&slope, [[0.27, 0.06], [0.28, 0.07], [0.27, 0.07]]),
             (&slope, [[0.27, 0.06], [0.28, 0.06], [0.28, 0.07]]),
@@ -578,6 +661,66 @@ mod tests {
                         "{tri:?}: {centroid:?} against {c:?}"
                     );
                 }
+            }
+        }
+    }
+
+    /// The part of a tetrahedron inside a polygon extruded along z, against
+    /// the plain reference: the points of a fine lattice over the
+    /// tetrahedron's bounds that fall in it and inside the solid (volume
+    /// and centroid), for tetrahedra cut by a slope, across a concave
+    /// corner, wholly inside and wholly outside.
+    #[test]
+    fn a_tetrahedron_overlap_is_the_sampled_one() {
+        let (slope, ell) = slope_and_ell();
+        let kuhn = |o: [f64; 3], h: f64, perm: [usize; 3]| {
+            let mut v = [o; 4];
+            for (k, &axis) in perm.iter().enumerate() {
+                v[k + 1] = v[k];
+                v[k + 1][axis] += h;
+            }
+            v
+        };
+        let cases = [
+            (&slope, kuhn([0.27, 0.06, 0.0], 0.01, [0, 1, 2])),
+            (&slope, kuhn([0.27, 0.06, 0.0], 0.01, [2, 1, 0])),
+            (&slope, kuhn([0.30, 0.00, 0.1], 0.01, [1, 2, 0])),
+            (&slope, kuhn([0.28, 0.06, 0.1], 0.01, [1, 0, 2])),
+            (&slope, kuhn([0.28, 0.06, 0.1], 0.01, [2, 0, 1])),
+            (&ell, [[0.5, 0.5, 0.0], [1.5, 1.5, 0.2], [0.8, 1.6, -0.3], [1.4, 0.7, 0.5]]),
+            (&ell, kuhn([0.9, 0.9, 0.0], 0.3, [0, 1, 2])),
+            (&ell, kuhn([0.1, 0.1, 0.0], 0.2, [1, 0, 2])),
+            (&ell, kuhn([1.5, 1.5, 0.0], 0.4, [0, 2, 1])),
+        ];
+        for (shape, tet) in cases {
+            let (volume, centroid) = shape.tetrahedron_overlap(tet).unwrap();
+            let v = tet.map(|p| Vector3::new(p[0], p[1], p[2]));
+            let edges = nalgebra::Matrix3::from_columns(&[v[1] - v[0], v[2] - v[0], v[3] - v[0]]);
+            let whole = edges.determinant().abs() / 6.0;
+            let to_bary = edges.try_inverse().unwrap();
+            let (lo, hi) = v.iter().fold((v[0], v[0]), |(lo, hi), x| (lo.inf(x), hi.sup(x)));
+            let n = 120;
+            let (mut in_tet, mut k, mut sum) = (0usize, 0usize, Vector3::zeros());
+            for i in 0..n * n * n {
+                let t =
+                    Vector3::new((i % n) as f64, ((i / n) % n) as f64, (i / (n * n)) as f64).add_scalar(0.5) / n as f64;
+                let x = lo + (hi - lo).component_mul(&t);
+                let b = to_bary * (x - v[0]);
+                if b.min() < 0.0 || b.sum() > 1.0 {
+                    continue;
+                }
+                in_tet += 1;
+                if shape.contains(&Vector::<3>::new(x.x, x.y, x.z)) {
+                    k += 1;
+                    sum += x;
+                }
+            }
+            let sampled = whole * k as f64 / in_tet as f64;
+            assert!((volume - sampled).abs() <= 0.01 * whole, "{tet:?}: {volume} against {sampled}");
+            if k > 1000 {
+                let c = sum / k as f64;
+                let size = (v[1] - v[0]).norm();
+                assert!((Vector3::from(centroid) - c).norm() <= 0.01 * size, "{tet:?}: {centroid:?} against {c:?}");
             }
         }
     }

@@ -53,6 +53,9 @@ pub struct SolidNode<const D: usize> {
     pub surface: Vector<D>,
     /// Index of the solid.
     pub solid: u32,
+    /// Held still, whatever its velocity: inside the solid with less than
+    /// [`LIGHT_SUPPORT`] of a full node's open volume around it.
+    pub fixed: bool,
 }
 
 /// The solids' walls of a run.
@@ -76,6 +79,44 @@ pub struct SolidWalls<const D: usize> {
     pub open_share: Vec<f64>,
     /// Cell edge (m).
     h: f64,
+}
+
+/// The open volume around a node, as a share of a full node's (`h^D`),
+/// under which a node inside a solid is held still ([`SolidNode::fixed`]).
+///
+/// Why: such a node's mass and force come from slivers of water a few
+/// thousandths of an element in size. At rest they balance to round-off
+/// only when every open part around the node holds water; where a sliver
+/// next to it was closed (or holds its water a little off), what is left
+/// is a force that does not point along the wall's normal, on a mass a
+/// millionth of a full node's, and the node ran along the slope at
+/// thousands of m/s² and dragged the sliver's points with it. On the
+/// trapezoid at rest in 3D holding them took the pressure error on two
+/// cuts from 24 % and 1.9 % to 0.25 % and 0.27 %, and a third, which broke
+/// down, to 0.01 %. Ten times the share held the pressure closer (0.05 %
+/// and 0.04 %) but held enough water along a 3D slope to slow the slope
+/// slide by 0.9 %; at this share the slide reads within 0.02 % of before
+/// and the dyke and the ramp-crest weir to the digit (docs/VALIDATION.md,
+/// "Trapezoid at rest, ninth round").
+pub const LIGHT_SUPPORT: f64 = 0.001;
+
+/// Per node, the open volume of the present elements around it: each
+/// element's open share of its volume, split equally among its nodes.
+fn open_support<const D: usize>(geo: &Geometry<D>) -> Vec<f64> {
+    let mesh = &geo.mesh;
+    let ns = simplices_per_cell(D);
+    let share: std::collections::HashMap<u32, f64> = geo.carving.fractions.iter().copied().collect();
+    let ve = mesh.element_volume() / (D as f64 + 1.0);
+    let mut support = vec![0.0; mesh.node_count()];
+    for c in (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()) {
+        for e in c * ns..(c + 1) * ns {
+            let phi = share.get(&(e as u32)).copied().unwrap_or(1.0);
+            for &n in &mesh.element_nodes(e)[..=D] {
+                support[n] += phi * ve;
+            }
+        }
+    }
+    support
 }
 
 /// The nearest of several solids to `x` (the one it is deepest in, if any):
@@ -201,6 +242,7 @@ impl<const D: usize> SolidWalls<D> {
                 }
             }
         }
+        let support = open_support(geo);
         let mut distance = vec![f64::INFINITY; nn];
         let mut nodes = Vec::new();
         for n in (0..nn).filter(|&n| near[n]) {
@@ -232,6 +274,7 @@ impl<const D: usize> SolidWalls<D> {
                 distance: p.distance,
                 surface: p.point,
                 solid: solid as u32,
+                fixed: p.distance < 0.0 && support[n] < LIGHT_SUPPORT * h.powi(D as i32),
             });
         }
         let mut open_share = if cut_elements.is_empty() { Vec::new() } else { vec![1.0; mesh.element_slots()] };
@@ -272,6 +315,10 @@ impl<const D: usize> SolidWalls<D> {
     /// whether the node touches the solid.
     #[inline]
     pub fn apply(&self, nc: &NodeConditions, s: &SolidNode<D>, v: &mut Vector<D>) -> bool {
+        if s.fixed {
+            *v = Vector::<D>::zeros();
+            return true;
+        }
         let (touching, normal) = s.wall(v, self.walls[s.solid as usize], self.contact);
         let mask = nc.contact_mask(s.node as usize, v);
         hold_both(touching, &normal, mask, v);
@@ -301,7 +348,8 @@ impl<const D: usize> SolidWalls<D> {
     /// bilateral wall takes the normal part off `a`.
     ///
     /// The node moves with `(F + m g) / m`, its own mass `m = Σ m_p N`, as
-    /// every other node. A larger inertia for nodes deep in a solid (an
+    /// every other node, unless it is [`SolidNode::fixed`] (then it stays
+    /// still). A larger inertia for nodes deep in a solid (an
     /// earlier rule against an oscillation at the acoustic step, which the
     /// shipped banks no longer show without it) fed a mode that grew along
     /// a 3D bank at rest, likely because the next step forms the nodal
@@ -322,6 +370,12 @@ impl<const D: usize> SolidWalls<D> {
             let n = s.node as usize;
             *t = false;
             if mass[n] <= 0.0 || nc.inflow[n] != crate::core::boundary::NO_INFLOW {
+                continue;
+            }
+            if s.fixed {
+                // Whatever it would reach, it stays still.
+                *t = true;
+                accel[n] = -momentum[n] / mass[n] / dt;
                 continue;
             }
             let walls = self.walls[s.solid as usize];
@@ -358,6 +412,10 @@ impl<const D: usize> SolidWalls<D> {
                 continue;
             }
             let v = &mut velocity[n];
+            if s.fixed {
+                *v = Vector::<D>::zeros();
+                continue;
+            }
             let walls = self.walls[s.solid as usize];
             let normal = match &s.corner {
                 // A corner holds the face its velocity presses on, if any.
