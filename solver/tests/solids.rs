@@ -519,3 +519,45 @@ fn sloped_channel_reaches_the_manning_normal_depth() {
         assert!((y - yn).abs() <= 0.05 * yn, "y_n = {yn}: {y}");
     }
 }
+
+/// Still water beside a plate across the tank, 3D, cell 0.02 m, 0.2 s: the
+/// plate given as a polygon extruded over a range (a triangle surface)
+/// holds the water as the same plate given as a polygon through the
+/// thickness does (largest speed 0 m/s, pressure within 4e-5 of
+/// hydrostatic, both). When every edge and vertex of the surface's
+/// triangles counted as a corner, the nodes on the diagonals of its flat
+/// sides took no wall condition and the water ran at 0.96 m/s (301 %).
+#[test]
+fn a_plate_given_as_a_surface_holds_still_water_as_its_polygon_does() {
+    let scene = |extrude: &str| {
+        let text = format!(
+            r#"
+            name = "plate-at-rest"
+            dimension = 3
+            gravity = [0.0, -9.81, 0.0]
+            [mesh]
+            cell = 0.02
+            boxes = [{{ min = [0.0, 0.0, 0.0], max = [0.2, 0.3, 0.1] }}]
+            [time]
+            end = 0.2
+            [[solids]]
+            polygon = [[0.08, -0.1], [0.12, -0.1], [0.12, 0.4], [0.08, 0.4]]
+            {extrude}
+            [[water]]
+            min = [0.0, 0.0, 0.0]
+            max = [0.2, 0.2, 0.1]
+            stress = "hydrostatic"
+            [[metrics]]
+            name = "hydrostatic_error"
+            [[metrics]]
+            name = "max_speed"
+            "#
+        );
+        Scene::from_toml_str(&text).unwrap()
+    };
+    for extrude in ["", r#"extrude = { axis = "z", from = -0.1, to = 0.2 }"#] {
+        let r = run(&scene(extrude));
+        let (p, v) = (metric(&r, "hydrostatic_error"), metric(&r, "max_speed"));
+        assert!(p < 1e-3 && v < 1e-4, "{extrude:?}: pressure {p}, speed {v} m/s");
+    }
+}

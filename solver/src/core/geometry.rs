@@ -355,8 +355,8 @@ const MIN_OPEN_SHARE: f64 = 1e-4;
 /// The open share and the centroid of the open part of element `e`,
 /// exact, for an element that at most one polygon solid overlaps (a
 /// triangle, [`Shape::triangle_overlap`]; a tetrahedron and a polygon
-/// extruded along z, [`Shape::tetrahedron_overlap`]); `None` otherwise
-/// (several solids in one element, a triangle surface, or no exact
+/// extruded along z or over a range, [`Shape::tetrahedron_overlap`]);
+/// `None` otherwise (several solids in one element, an STL surface, or no exact
 /// answer), and also where the exact share is further than two rows of
 /// samples from the `sampled` one, a guard against an intersection gone
 /// wrong (a closer guard, 0.03, turned away a third of the exact 3D shares

@@ -201,6 +201,21 @@ impl Polygon {
 #[derive(Clone)]
 pub struct Surface {
     mesh: TriMesh,
+    /// Per vertex, the triangles that meet there (for [`Surface::on_convex_edge`]).
+    incident: Vec<Vec<u32>>,
+    /// The polygon and range a prism was built from ([`Surface::prism`]),
+    /// kept so that [`Shape::tetrahedron_overlap`] can clip by it exactly.
+    extrusion: Option<Box<Extrusion>>,
+}
+
+/// A polygon extruded along `axis` over `from..to`.
+#[derive(Debug, Clone)]
+struct Extrusion {
+    polygon: Polygon,
+    /// The polygon's two coordinates, then the extrusion axis.
+    axes: [usize; 3],
+    from: f64,
+    to: f64,
 }
 
 impl std::fmt::Debug for Surface {
@@ -240,7 +255,13 @@ impl Surface {
             TriMeshFlags::MERGE_DUPLICATE_VERTICES | TriMeshFlags::HALF_EDGE_TOPOLOGY | TriMeshFlags::ORIENTED,
         )
         .map_err(|e| ShapeError::OpenSurface(format!("{e:?}")))?;
-        Ok(Surface { mesh })
+        let mut incident = vec![Vec::new(); mesh.vertices().len()];
+        for (t, tri) in mesh.indices().iter().enumerate() {
+            for &v in tri {
+                incident[v as usize].push(t as u32);
+            }
+        }
+        Ok(Surface { mesh, incident, extrusion: None })
     }
 
     /// The polygon `poly` extruded along `axis` (0, 1, 2) from `from` to
@@ -273,7 +294,9 @@ impl Surface {
             triangles.push([i, j + n, i + n]);
         }
         // The orientation is fixed by `new` from the sign of the volume.
-        Surface::new(vertices, triangles)
+        let mut surface = Surface::new(vertices, triangles)?;
+        surface.extrusion = Some(Box::new(Extrusion { polygon: poly.clone(), axes: [a, b, axis], from, to }));
+        Ok(surface)
     }
 
     fn project(&self, p: [f64; 3]) -> ([f64; 3], [f64; 3], bool, f64, bool) {
@@ -290,8 +313,65 @@ impl Surface {
         } else {
             (q - x) / d
         };
-        let corner = !on_face && d <= 1e-12 * (1.0 + q.length());
+        // parry may locate a point on an edge as on a face: the edge test
+        // decides.
+        let corner = d <= 1e-12 * (1.0 + q.length()) && self.convex_edge_normals(tri, q).is_some();
         ([q.x, q.y, q.z], [normal.x, normal.y, normal.z], proj.is_inside, d, corner)
+    }
+
+    /// For `q` on an edge or a vertex of triangle `tri`: the outward
+    /// normals of the planes that meet there, if they are more than one
+    /// and the solid is convex there (each triangle that meets at `q` lies
+    /// behind the others' planes). An edge or vertex inside a flat face
+    /// (the diagonal of a prism's side, a cap's triangulation) has one
+    /// plane: such a node is held by the face like any other, where taking
+    /// it for a corner left it free and still water ran along a pier at
+    /// 0.6 m/s within 0.2 s (docs/VALIDATION.md, "Piers at rest").
+    fn convex_edge_normals(&self, tri: u32, q: V3) -> Option<Vec<V3>> {
+        let (vertices, indices) = (self.mesh.vertices(), self.mesh.indices());
+        let scale = 1e-9 * (1.0 + q.length());
+        let contains = |t: u32| {
+            let [a, b, c] = indices[t as usize].map(|i| vertices[i as usize]);
+            let n = (b - a).cross(c - a);
+            let area2 = n.length();
+            if area2 == 0.0 || (q - a).dot(n).abs() > scale * area2 {
+                return false;
+            }
+            // Barycentric signs in the triangle's plane, with round-off.
+            [(a, b), (b, c), (c, a)].iter().all(|&(u, w)| (w - u).cross(q - u).dot(n) >= -scale * area2)
+        };
+        let mut faces: Vec<u32> =
+            indices[tri as usize].iter().flat_map(|&v| self.incident[v as usize].iter().copied()).collect();
+        faces.sort_unstable();
+        faces.dedup();
+        faces.retain(|&t| contains(t));
+        let normal = |t: u32| self.mesh.triangle(t).normal().unwrap_or(V3::ZERO);
+        let mut planes: Vec<V3> = Vec::new();
+        for &t in &faces {
+            let n = normal(t);
+            if !planes.iter().any(|m| m.dot(n) > 1.0 - 1e-9) {
+                planes.push(n);
+            }
+        }
+        let convex = faces.iter().all(|&a| {
+            let (na, pa) = (normal(a), vertices[indices[a as usize][0] as usize]);
+            faces.iter().all(|&b| indices[b as usize].iter().all(|&v| (vertices[v as usize] - pa).dot(na) <= scale))
+        });
+        (planes.len() > 1 && convex).then_some(planes)
+    }
+
+    /// At a convex edge (two planes meeting at `x`, to round-off): their
+    /// normals into the solid.
+    fn edge_faces(&self, x: [f64; 3]) -> Option<[[f64; 3]; 2]> {
+        let x = V3::new(x[0], x[1], x[2]);
+        let (proj, (tri, _)) = self.mesh.project_local_point_and_get_location(x, false);
+        if (x - proj.point).length() > 1e-12 * (1.0 + x.length()) {
+            return None;
+        }
+        match self.convex_edge_normals(tri, proj.point)?.as_slice() {
+            [a, b] => Some([[-a.x, -a.y, -a.z], [-b.x, -b.y, -b.z]]),
+            _ => None,
+        }
     }
 }
 
@@ -342,12 +422,21 @@ impl Shape {
 
     /// At a convex vertex of a polygon (`x` on it, to round-off): the
     /// normals into the solid of the two faces that meet there, whose
-    /// intersection of half-spaces is the solid next to the vertex. `None`
-    /// elsewhere and for triangle surfaces.
+    /// intersection of half-spaces is the solid next to the vertex; on a
+    /// triangle surface, the two faces of a convex edge. `None` elsewhere
+    /// (and where three faces or more meet).
     pub fn corner_faces<const D: usize>(&self, x: &Vector<D>) -> Option<[Vector<D>; 2]> {
-        let Shape::Polygon(p) = self else { return None };
-        let faces = p.vertex_faces(x[0], x[1])?;
-        Some(faces.map(|f| Vector::<D>::from_fn(|i, _| if i < 2 { f[i] } else { 0.0 })))
+        match self {
+            Shape::Polygon(p) => {
+                let faces = p.vertex_faces(x[0], x[1])?;
+                Some(faces.map(|f| Vector::<D>::from_fn(|i, _| if i < 2 { f[i] } else { 0.0 })))
+            }
+            Shape::Surface(s) if D == 3 => {
+                let faces = s.edge_faces([x[0], x[1], x[2]])?;
+                Some(faces.map(|f| Vector::<D>::from_fn(|i, _| f[i])))
+            }
+            Shape::Surface(_) => None,
+        }
     }
 
     /// The part of the triangle `tri` inside a polygon solid: its area and
@@ -397,37 +486,55 @@ impl Shape {
     }
 
     /// The part of the tetrahedron `tet` inside a polygon solid extruded
-    /// along z: its volume and centroid, exact. `None` for a triangle
-    /// surface, or a polygon parry could not triangulate.
+    /// along z, or inside a prism ([`Surface::prism`], a polygon extruded
+    /// along an axis over a range): its volume and centroid, exact. `None`
+    /// for any other triangle surface, or a polygon parry could not
+    /// triangulate.
     ///
     /// The polygon's triangles are disjoint convex prisms; the tetrahedron
-    /// is clipped by the three side planes of each prism it meets
-    /// ([`ConvexPolyhedron`]), and the pieces are summed.
+    /// is clipped by the three side planes of each prism it meets, and by
+    /// the two end caps of a range ([`ConvexPolyhedron`]), and the pieces
+    /// are summed. A prism is clipped in its own axes (the polygon's two,
+    /// then the extrusion's), where it is a polygon extruded along the
+    /// third.
     pub fn tetrahedron_overlap(&self, tet: [[f64; 3]; 4]) -> Option<(f64, [f64; 3])> {
-        let Shape::Polygon(p) = self else { return None };
+        let (p, axes, range) = match self {
+            Shape::Polygon(p) => (p, [0, 1, 2], None),
+            Shape::Surface(Surface { extrusion: Some(e), .. }) => (&e.polygon, e.axes, Some((e.from, e.to))),
+            Shape::Surface(_) => return None,
+        };
         if p.triangles.is_empty() {
             return None;
         }
-        let v = tet.map(|x| Vector3::new(x[0], x[1], x[2]));
-        let (lo, hi) = v.iter().fold(([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]), |(lo, hi), x| {
-            ([lo[0].min(x.x), lo[1].min(x.y)], [hi[0].max(x.x), hi[1].max(x.y)])
-        });
+        let v = tet.map(|x| Vector3::new(x[axes[0]], x[axes[1]], x[axes[2]]));
+        let (lo, hi) = v.iter().fold((v[0], v[0]), |(lo, hi), x| (lo.inf(x), hi.sup(x)));
+        let mut caps = Vec::new();
+        if let Some((from, to)) = range {
+            if hi.z <= from || lo.z >= to {
+                return Some((0.0, [0.0; 3]));
+            }
+            caps.extend([(Vector3::z(), from), (-Vector3::z(), -to)]);
+        }
         let whole = ConvexPolyhedron::tetrahedron(v).volume_and_moment();
         let (mut volume, mut moment) = (0.0, Vector3::zeros());
         for t in &p.triangles {
-            if t.iter().all(|c| c.x < lo[0]) || t.iter().all(|c| c.x > hi[0]) {
+            if t.iter().all(|c| c.x < lo.x) || t.iter().all(|c| c.x > hi.x) {
                 continue;
             }
-            if t.iter().all(|c| c.y < lo[1]) || t.iter().all(|c| c.y > hi[1]) {
+            if t.iter().all(|c| c.y < lo.y) || t.iter().all(|c| c.y > hi.y) {
                 continue;
             }
-            // The three side planes, each with the prism on its positive side.
-            let planes = (0..3).map(|k| {
-                let (a, b) = (t[k], t[(k + 1) % 3]);
-                let n = Vector3::new(a.y - b.y, b.x - a.x, 0.0);
-                (n, n.x * a.x + n.y * a.y)
-            });
-            let sides: Vec<[f64; 4]> = planes.clone().map(|(n, c)| v.map(|x| n.dot(&x) - c)).collect();
+            // The three side planes and the caps, each with the prism on
+            // its positive side.
+            let planes: Vec<(Vector3<f64>, f64)> = (0..3)
+                .map(|k| {
+                    let (a, b) = (t[k], t[(k + 1) % 3]);
+                    let n = Vector3::new(a.y - b.y, b.x - a.x, 0.0);
+                    (n, n.x * a.x + n.y * a.y)
+                })
+                .chain(caps.iter().copied())
+                .collect();
+            let sides: Vec<[f64; 4]> = planes.iter().map(|(n, c)| v.map(|x| n.dot(&x) - c)).collect();
             if sides.iter().any(|s| s.iter().all(|&s| s <= 0.0)) {
                 continue;
             }
@@ -435,7 +542,7 @@ impl Shape {
                 whole
             } else {
                 let mut piece = ConvexPolyhedron::tetrahedron(v);
-                for (n, c) in planes {
+                for &(n, c) in &planes {
                     piece.clip(n, c);
                 }
                 piece.volume_and_moment()
@@ -447,7 +554,11 @@ impl Shape {
             return Some((0.0, [0.0; 3]));
         }
         let c = moment / volume;
-        Some((volume, [c.x, c.y, c.z]))
+        let mut centroid = [0.0; 3];
+        for (k, &axis) in axes.iter().enumerate() {
+            centroid[axis] = c[k];
+        }
+        Some((volume, centroid))
     }
 
     /// Whether `x` is inside the solid.
@@ -606,6 +717,32 @@ mod tests {
         assert!(open.is_err(), "{open:?}");
     }
 
+    /// Nodes on a prism's faces: a point on the diagonal that splits a
+    /// side into two triangles, or on an edge of a cap's triangulation, is
+    /// on a flat face (one normal, no corner); a point on a vertical edge is
+    /// on a convex corner with the two sides' normals. The unit square
+    /// prism up y over 0..2, in (x, z).
+    #[test]
+    fn only_convex_edges_of_a_surface_are_corners() {
+        let poly = Polygon::new(&[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]).unwrap();
+        let s = Shape::Surface(Surface::prism(&poly, 1, 0.0, 2.0).unwrap());
+        // Every point of both diagonals of the side x = 0, and of the top.
+        for k in 1..10 {
+            let t = k as f64 / 10.0;
+            for x in [[0.0, 2.0 * t, t], [0.0, 2.0 * t, 1.0 - t], [t, 2.0, t], [t, 2.0, 1.0 - t]] {
+                let x = Vector::<3>::new(x[0], x[1], x[2]);
+                let p = s.project(&x);
+                assert!(!p.corner && p.distance.abs() < 1e-12, "{x:?}: {p:?}");
+                assert!(s.corner_faces(&x).is_none(), "{x:?}");
+            }
+        }
+        let x = Vector::<3>::new(1.0, 0.7, 1.0);
+        assert!(s.project(&x).corner, "{:?}", s.project(&x));
+        let [a, b] = s.corner_faces(&x).expect("a vertical edge is a corner");
+        let sum = a + b;
+        assert!((sum - Vector::<3>::new(-1.0, 0.0, -1.0)).norm() < 1e-9 && a.dot(&b).abs() < 1e-9, "{a:?} {b:?}");
+    }
+
     /// The overlap tests' solids: a 1:1.25 bank and an L with a concave corner.
     fn slope_and_ell() -> (Shape, Shape) {
         let slope =
@@ -670,17 +807,53 @@ mod tests {
     /// tetrahedron's bounds that fall in it and inside the solid (volume
     /// and centroid), for tetrahedra cut by a slope, across a concave
     /// corner, wholly inside and wholly outside.
+    /// A Kuhn tetrahedron of the cube at `o` with edge `h`: the path
+    /// along the axes in the order `perm`.
+    fn kuhn(o: [f64; 3], h: f64, perm: [usize; 3]) -> [[f64; 3]; 4] {
+        let mut v = [o; 4];
+        for (k, &axis) in perm.iter().enumerate() {
+            v[k + 1] = v[k];
+            v[k + 1][axis] += h;
+        }
+        v
+    }
+
+    /// Checks the exact overlap of `tet` with `shape` against a 120³
+    /// lattice over its bounding box, tested with `contains`.
+    fn check_overlap_against_samples(shape: &Shape, tet: [[f64; 3]; 4]) {
+        let (volume, centroid) = shape.tetrahedron_overlap(tet).unwrap();
+        let v = tet.map(|p| Vector3::new(p[0], p[1], p[2]));
+        let edges = nalgebra::Matrix3::from_columns(&[v[1] - v[0], v[2] - v[0], v[3] - v[0]]);
+        let whole = edges.determinant().abs() / 6.0;
+        let to_bary = edges.try_inverse().unwrap();
+        let (lo, hi) = v.iter().fold((v[0], v[0]), |(lo, hi), x| (lo.inf(x), hi.sup(x)));
+        let n = 120;
+        let (mut in_tet, mut k, mut sum) = (0usize, 0usize, Vector3::zeros());
+        for i in 0..n * n * n {
+            let t = Vector3::new((i % n) as f64, ((i / n) % n) as f64, (i / (n * n)) as f64).add_scalar(0.5) / n as f64;
+            let x = lo + (hi - lo).component_mul(&t);
+            let b = to_bary * (x - v[0]);
+            if b.min() < 0.0 || b.sum() > 1.0 {
+                continue;
+            }
+            in_tet += 1;
+            if shape.contains(&Vector::<3>::new(x.x, x.y, x.z)) {
+                k += 1;
+                sum += x;
+            }
+        }
+        let sampled = whole * k as f64 / in_tet as f64;
+        assert!((volume - sampled).abs() <= 0.01 * whole, "{tet:?}: {volume} against {sampled}");
+        if k > 1000 {
+            let c = sum / k as f64;
+            let size = (v[1] - v[0]).norm();
+            assert!((Vector3::from(centroid) - c).norm() <= 0.01 * size, "{tet:?}: {centroid:?} against {c:?}");
+        }
+    }
+
     #[test]
     fn a_tetrahedron_overlap_is_the_sampled_one() {
         let (slope, ell) = slope_and_ell();
-        let kuhn = |o: [f64; 3], h: f64, perm: [usize; 3]| {
-            let mut v = [o; 4];
-            for (k, &axis) in perm.iter().enumerate() {
-                v[k + 1] = v[k];
-                v[k + 1][axis] += h;
-            }
-            v
-        };
         let cases = [
             (&slope, kuhn([0.27, 0.06, 0.0], 0.01, [0, 1, 2])),
             (&slope, kuhn([0.27, 0.06, 0.0], 0.01, [2, 1, 0])),
@@ -693,35 +866,39 @@ mod tests {
             (&ell, kuhn([1.5, 1.5, 0.0], 0.4, [0, 2, 1])),
         ];
         for (shape, tet) in cases {
-            let (volume, centroid) = shape.tetrahedron_overlap(tet).unwrap();
-            let v = tet.map(|p| Vector3::new(p[0], p[1], p[2]));
-            let edges = nalgebra::Matrix3::from_columns(&[v[1] - v[0], v[2] - v[0], v[3] - v[0]]);
-            let whole = edges.determinant().abs() / 6.0;
-            let to_bary = edges.try_inverse().unwrap();
-            let (lo, hi) = v.iter().fold((v[0], v[0]), |(lo, hi), x| (lo.inf(x), hi.sup(x)));
-            let n = 120;
-            let (mut in_tet, mut k, mut sum) = (0usize, 0usize, Vector3::zeros());
-            for i in 0..n * n * n {
-                let t =
-                    Vector3::new((i % n) as f64, ((i / n) % n) as f64, (i / (n * n)) as f64).add_scalar(0.5) / n as f64;
-                let x = lo + (hi - lo).component_mul(&t);
-                let b = to_bary * (x - v[0]);
-                if b.min() < 0.0 || b.sum() > 1.0 {
-                    continue;
-                }
-                in_tet += 1;
-                if shape.contains(&Vector::<3>::new(x.x, x.y, x.z)) {
-                    k += 1;
-                    sum += x;
-                }
-            }
-            let sampled = whole * k as f64 / in_tet as f64;
-            assert!((volume - sampled).abs() <= 0.01 * whole, "{tet:?}: {volume} against {sampled}");
-            if k > 1000 {
-                let c = sum / k as f64;
-                let size = (v[1] - v[0]).norm();
-                assert!((Vector3::from(centroid) - c).norm() <= 0.01 * size, "{tet:?}: {centroid:?} against {c:?}");
-            }
+            check_overlap_against_samples(shape, tet);
+        }
+    }
+
+    /// A pier: a twelve-sided polygon in (x, z) extruded up y over a range
+    /// whose top cuts the cells, as `extrude = { axis = "y", .. }` builds it.
+    #[test]
+    fn a_prism_overlap_is_the_sampled_one() {
+        let ring: Vec<[f64; 2]> = (0..12)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / 12.0 + 0.1;
+                [0.2 + 0.05 * a.cos(), 0.153 + 0.05 * a.sin()]
+            })
+            .collect();
+        let pier = Shape::Surface(Surface::prism(&Polygon::new(&ring).unwrap(), 1, -0.1, 0.205).unwrap());
+        let along_x = Shape::Surface(Surface::prism(&Polygon::new(&ring).unwrap(), 0, 0.013, 0.3).unwrap());
+        let cases = [
+            // Across the pier's side, below the top.
+            (&pier, kuhn([0.24, 0.10, 0.14], 0.02, [0, 1, 2])),
+            (&pier, kuhn([0.24, 0.10, 0.18], 0.02, [2, 0, 1])),
+            (&pier, kuhn([0.16, 0.04, 0.10], 0.02, [1, 2, 0])),
+            // Across the top cap, inside and at the side.
+            (&pier, kuhn([0.18, 0.20, 0.14], 0.02, [0, 2, 1])),
+            (&pier, kuhn([0.24, 0.20, 0.18], 0.02, [1, 0, 2])),
+            // Wholly above the top, wholly inside.
+            (&pier, kuhn([0.18, 0.22, 0.14], 0.02, [0, 1, 2])),
+            (&pier, kuhn([0.19, 0.10, 0.14], 0.01, [2, 1, 0])),
+            // Extruded along x: the polygon's coordinates are (y, z).
+            (&along_x, kuhn([0.00, 0.24, 0.14], 0.02, [0, 1, 2])),
+            (&along_x, kuhn([0.10, 0.16, 0.18], 0.02, [1, 2, 0])),
+        ];
+        for (shape, tet) in cases {
+            check_overlap_against_samples(shape, tet);
         }
     }
 }
