@@ -561,3 +561,70 @@ fn a_plate_given_as_a_surface_holds_still_water_as_its_polygon_does() {
         assert!(p < 1e-3 && v < 1e-4, "{extrude:?}: pressure {p}, speed {v} m/s");
     }
 }
+
+/// Still water over a submerged step (2D, cell 0.02 m) and around a square
+/// pier (3D, cell 0.02 m), each given as missing boxes and as a solid,
+/// 0.3 s: every point stays below 1e-3 m/s and every element deeper than a
+/// quarter of the depth holds its pressure within 1 % of hydrostatic (the
+/// at-rest targets of issue 12; measured 0.006 %, 0.017 %, 0.004 % and
+/// 0.56 %, and 4e-7, 4e-6, 5e-7 and 1.3e-4 m/s: the prism pier is the
+/// loosest).
+/// The step's upstream and downstream edges and the pier's four vertical
+/// edges are re-entrant corners of the water. Left free (the box rule) or
+/// sliding along one face (the solids' rule) before, they were pushed into
+/// the step or the pier by the water on their three open sides: at cell
+/// 0.01 m the step ran at 3.9 m/s by 1 s (as boxes; 5.9 m/s as a polygon)
+/// and the pier at 2.5 m/s by 0.2 s (as boxes; 1.1 m/s as a prism;
+/// docs/VALIDATION.md, "Corners under water").
+#[test]
+fn still_water_stays_still_around_submerged_corners() {
+    let step = |solid: bool| {
+        let (boxes, solids) = if solid {
+            (
+                "[{ min = [0.0, 0.0], max = [1.0, 0.3] }]",
+                "[[solids]]\npolygon = [[0.4, -0.1], [0.6, -0.1], [0.6, 0.1], [0.4, 0.1]]",
+            )
+        } else {
+            (
+                "[{ min = [0.0, 0.0], max = [0.4, 0.3] }, { min = [0.6, 0.0], max = [1.0, 0.3] }, { min = [0.4, 0.1], max = [0.6, 0.3] }]",
+                "",
+            )
+        };
+        format!(
+            "name = \"step\"\ndimension = 2\ngravity = [0.0, -9.81]\n[mesh]\ncell = 0.02\nboxes = {boxes}\n{solids}\n\
+             [[water]]\nmin = [0.0, 0.0]\nmax = [1.0, 0.2]\nstress = \"hydrostatic\""
+        )
+    };
+    let pier = |solid: bool| {
+        let (boxes, solids) = if solid {
+            (
+                "[{ min = [0.0, 0.0, 0.0], max = [0.24, 0.3, 0.24] }]",
+                "[[solids]]\npolygon = [[0.08, 0.08], [0.16, 0.08], [0.16, 0.16], [0.08, 0.16]]\n\
+                 extrude = { axis = \"y\", from = -0.1, to = 0.4 }",
+            )
+        } else {
+            (
+                "[{ min = [0.0, 0.0, 0.0], max = [0.08, 0.3, 0.24] }, { min = [0.16, 0.0, 0.0], max = [0.24, 0.3, 0.24] }, \
+                 { min = [0.08, 0.0, 0.0], max = [0.16, 0.3, 0.08] }, { min = [0.08, 0.0, 0.16], max = [0.16, 0.3, 0.24] }]",
+                "",
+            )
+        };
+        format!(
+            "name = \"pier\"\ndimension = 3\ngravity = [0.0, -9.81, 0.0]\n[mesh]\ncell = 0.02\nboxes = {boxes}\n{solids}\n\
+             [[water]]\nmin = [0.0, 0.0, 0.0]\nmax = [0.24, 0.2, 0.24]\nstress = \"hydrostatic\""
+        )
+    };
+    for (what, text) in [
+        ("step as boxes", step(false)),
+        ("step as a polygon", step(true)),
+        ("pier as boxes", pier(false)),
+        ("pier as a prism", pier(true)),
+    ] {
+        let text = format!(
+            "{text}\n[time]\nend = 0.3\n[[metrics]]\nname = \"hydrostatic_error\"\n[[metrics]]\nname = \"max_speed\"\n"
+        );
+        let r = run(&Scene::from_toml_str(&text).unwrap());
+        let (p, v) = (metric(&r, "hydrostatic_error"), metric(&r, "max_speed"));
+        assert!(p < 1e-2 && v < 1e-3, "{what}: pressure {p}, speed {v} m/s");
+    }
+}

@@ -193,6 +193,10 @@ impl Polygon {
                 (dir, self.convex[vertex])
             }
         };
+        // parry may locate a point on a vertex as on the end of an edge
+        // (a node on the step's edge at cell 0.02 m, not at 0.01 m): the
+        // distance to the convex vertices decides.
+        let corner = corner || self.vertex_faces(x, y).is_some();
         ([q.x, q.y], [normal.x, normal.y], inside, d, corner)
     }
 }

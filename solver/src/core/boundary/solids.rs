@@ -158,18 +158,34 @@ fn hold_both<const D: usize>(touching: bool, n: &Vector<D>, mask: u8, v: &mut Ve
 /// wall takes off the smaller of the two normal parts (the nearest velocity
 /// along one face, which leaves the wedge) and a no-slip wall all of it.
 /// Returns whether in contact and the normal of the face that took it.
+///
+/// Water at rest around a submerged corner is not held by this rule: the
+/// water on three sides pushes the node into the wedge, and it slides along
+/// a face (still water over a step given as a polygon ran at 5.9 m/s within
+/// 1 s). Holding both faces there instead stalled the water turning onto a
+/// dyke's crest (docs/VALIDATION.md, "Corners under water").
 #[inline]
 pub fn apply_corner<const D: usize>(
     v: &mut Vector<D>,
     n: &Vector<D>,
     m: &Vector<D>,
     walls: WallKind,
+    pushed: bool,
 ) -> (bool, Vector<D>) {
     let (a, b) = (v.dot(n), v.dot(m));
     let face = if a <= b { *n } else { *m };
     let touching = a >= 0.0 && b >= 0.0;
     if touching {
         match walls {
+            WallKind::Slip if pushed => {
+                // Off along n, then along the part of m orthogonal to n.
+                *v -= n * a;
+                let m = m - n * n.dot(m);
+                let l2 = m.norm_squared();
+                if l2 > 1e-18 {
+                    *v -= m * (v.dot(&m) / l2);
+                }
+            }
             WallKind::Slip => *v -= face * a.min(b),
             WallKind::NoSlip => *v = Vector::<D>::zeros(),
         }
@@ -181,10 +197,10 @@ impl<const D: usize> SolidNode<D> {
     /// The node's wall condition on `v`: along its normal, or at a corner
     /// [`apply_corner`]; whether in contact and the normal that held it.
     #[inline]
-    fn wall(&self, v: &mut Vector<D>, walls: WallKind, contact: Contact) -> (bool, Vector<D>) {
+    fn wall(&self, v: &mut Vector<D>, walls: WallKind, contact: Contact, pushed: bool) -> (bool, Vector<D>) {
         match &self.corner {
             None => (apply_wall_normal(v, &self.normal, walls, contact), self.normal),
-            Some(m) => apply_corner(v, &self.normal, m, walls),
+            Some(m) => apply_corner(v, &self.normal, m, walls, pushed),
         }
     }
 }
@@ -319,7 +335,7 @@ impl<const D: usize> SolidWalls<D> {
             *v = Vector::<D>::zeros();
             return true;
         }
-        let (touching, normal) = s.wall(v, self.walls[s.solid as usize], self.contact);
+        let (touching, normal) = s.wall(v, self.walls[s.solid as usize], self.contact, false);
         let mask = nc.contact_mask(s.node as usize, v);
         hold_both(touching, &normal, mask, v);
         touching
@@ -387,7 +403,9 @@ impl<const D: usize> SolidWalls<D> {
             let trial = momentum[n] / mass[n] + accel[n] * dt;
             let mut reached = trial;
             let normal;
-            (*t, normal) = s.wall(&mut reached, walls, self.contact);
+            // Still before the step: what it adds outweighs what the node had.
+            let pushed = (momentum[n] / mass[n]).norm_squared() <= (accel[n] * dt).norm_squared();
+            (*t, normal) = s.wall(&mut reached, walls, self.contact, pushed);
             hold_both(*t, &normal, held[n], &mut reached);
             // What the walls take off (components they leave are kept exactly).
             accel[n] += (reached - trial) / dt;
@@ -420,7 +438,7 @@ impl<const D: usize> SolidWalls<D> {
             let normal = match &s.corner {
                 // A corner holds the face its velocity presses on, if any.
                 Some(m) => {
-                    let (touching, normal) = apply_corner(v, &s.normal, m, walls);
+                    let (touching, normal) = apply_corner(v, &s.normal, m, walls, false);
                     if !touching {
                         continue;
                     }
@@ -468,26 +486,10 @@ impl<const D: usize> SolidWalls<D> {
 mod tests {
     use super::*;
 
-    /// The nearest velocity to `v` outside the open wedge `{w·n > 0, w·m > 0}`,
-    /// by search over a fine grid around `v`: the plain reference.
-    fn nearest_outside(v: Vector<2>, n: Vector<2>, m: Vector<2>) -> Vector<2> {
-        let (mut best, mut dist) = (v, f64::INFINITY);
-        let k = 800;
-        for i in -k..=k {
-            for j in -k..=k {
-                let w = v + Vector::<2>::new(i as f64, j as f64) * (4.0 / k as f64);
-                if (w.dot(&n) <= 1e-12 || w.dot(&m) <= 1e-12) && (w - v).norm() < dist {
-                    (best, dist) = (w, (w - v).norm());
-                }
-            }
-        }
-        best
-    }
-
     /// At a dyke's upstream crest edge (faces: the 1:2 slope and the crest)
     /// and an overfall's brink (the bed and the drop's face), a slip corner
     /// keeps a velocity that leaves the solid's wedge and moves one that
-    /// enters it to the nearest velocity outside, as the reference finds it.
+    /// enters it to the nearest velocity outside (along one face).
     #[test]
     fn a_corner_stops_what_enters_its_wedge_only() {
         let slope = Vector::<2>::new(1.0, -2.0) / 5f64.sqrt();
@@ -497,18 +499,23 @@ mod tests {
             for (vx, vy) in [(0.9, 0.2), (1.7, -3.5), (-0.5, -1.2), (1.0, -0.3), (0.3, 0.3), (-1.0, 0.5), (0.0, -1.0)] {
                 let v = Vector::<2>::new(vx, vy);
                 let mut w = v;
-                let (touching, face) = apply_corner(&mut w, &n, &m, WallKind::Slip);
-                let reference = nearest_outside(v, n, m);
-                assert!((w - reference).norm() < 0.01, "{v:?} at {n:?}/{m:?}: {w:?}, reference {reference:?}");
+                let (touching, face) = apply_corner(&mut w, &n, &m, WallKind::Slip, false);
+                let (a, b) = (v.dot(&n), v.dot(&m));
+                let reference = match () {
+                    _ if !touching => v,
+                    _ if a <= b => v - n * a,
+                    _ => v - m * b,
+                };
+                assert!((w - reference).norm() < 1e-12, "{v:?} at {n:?}/{m:?}: {w:?}, reference {reference:?}");
                 assert_eq!(touching, v.dot(&n) >= 0.0 && v.dot(&m) >= 0.0, "{v:?}");
                 assert!(face == n || face == m);
                 let mut z = v;
-                apply_corner(&mut z, &n, &m, WallKind::NoSlip);
+                apply_corner(&mut z, &n, &m, WallKind::NoSlip, false);
                 assert_eq!(z == Vector::<2>::zeros(), touching, "no-slip: {v:?}");
             }
         }
         // The brink: water leaving over the edge is free.
         let mut v = Vector::<2>::new(1.2, -0.8);
-        assert!(!apply_corner(&mut v, &crest, &drop, WallKind::Slip).0);
+        assert!(!apply_corner(&mut v, &crest, &drop, WallKind::Slip, false).0);
     }
 }

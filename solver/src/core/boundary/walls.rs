@@ -57,8 +57,12 @@ pub const NO_INFLOW: u16 = u16::MAX;
 #[derive(Debug, Clone)]
 pub struct NodeConditions {
     /// Bit `d` set: a wall normal to axis `d` with the solid on the `−d` side.
+    /// Bit `4 + d` set: a re-entrant corner across axis `d` (see
+    /// [`NodeConditions::corner`]; kept here so that a node with neither
+    /// costs one test).
     pub wall_below: Vec<u8>,
     /// Bit `d` set: a wall normal to axis `d` with the solid on the `+d` side.
+    /// Bit `4 + d` set: the corner's missing cells are on the `+d` side.
     pub wall_above: Vec<u8>,
     /// Along the walls.
     pub walls: WallKind,
@@ -152,6 +156,11 @@ impl NodeConditions {
                     wall_below[n] |= 1 << d;
                 }
             }
+            let corner = reentrant_corner::<D>(wall_below[n] | wall_above[n], wall_above[n], |o| {
+                present(std::array::from_fn(|d| ijk[d] - 1 + ((o >> d) & 1) as i64))
+            });
+            wall_below[n] |= (corner & 0x0f) << 4;
+            wall_above[n] |= corner & 0xf0;
         }
         NodeConditions { wall_below, wall_above, walls, contact, inflow, full_volume }
     }
@@ -162,17 +171,32 @@ impl NodeConditions {
         (self.wall_below[n] | self.wall_above[n]) != 0
     }
 
+    /// The re-entrant corner of the domain at node `n` (a convex edge or
+    /// corner of what is missing), or 0: bits 0..D the axes across it,
+    /// bits 4..4+D set where its missing cells are on the `+d` side.
+    #[inline]
+    pub fn corner(&self, n: usize) -> u8 {
+        (self.wall_below[n] >> 4) | (self.wall_above[n] & 0xf0)
+    }
+
     /// The axes of node `n` on which a wall holds the velocity `v`, as bits:
     /// a wall is in contact unless `v` leaves it (separable) or always
     /// (bilateral); a no-slip wall in contact holds every axis.
     #[inline]
     pub fn contact_mask<const D: usize>(&self, n: usize, v: &Vector<D>) -> u8 {
+        self.contact_mask_pushed(n, v, false)
+    }
+
+    /// [`NodeConditions::contact_mask`], with `pushed` telling a re-entrant
+    /// corner that the node was still and is driven into it this step.
+    #[inline]
+    fn contact_mask_pushed<const D: usize>(&self, n: usize, v: &Vector<D>, pushed: bool) -> u8 {
         let (below, above) = (self.wall_below[n], self.wall_above[n]);
         if (below | above) == 0 {
             return 0;
         }
         let mask = if self.contact == Contact::Bilateral {
-            below | above
+            (below | above) & 0x0f
         } else {
             let mut m = 0;
             for d in 0..D {
@@ -180,6 +204,9 @@ impl NodeConditions {
                 if (below & bit != 0 && v[d] <= 0.0) || (above & bit != 0 && v[d] >= 0.0) {
                     m |= bit;
                 }
+            }
+            if below >= 0x10 {
+                m |= corner_mask::<D>((below >> 4) | (above & 0xf0), v, pushed);
             }
             m
         };
@@ -238,13 +265,79 @@ impl NodeConditions {
             Self::hold(mask, a);
             return mask;
         }
-        let mask = self.contact_mask(n, &(v + *a * dt));
+        // Still before the step: what it adds outweighs what the node had.
+        let pushed = v.norm_squared() <= (*a * dt).norm_squared();
+        let mask = self.contact_mask_pushed(n, &(v + *a * dt), pushed);
         for d in 0..D {
             if mask & (1 << d) != 0 {
                 a[d] = -v[d] / dt;
             }
         }
         mask
+    }
+}
+
+/// The re-entrant corner at a node, as [`NodeConditions::corner`] codes it,
+/// from the cells around it (`present(o)`: bit `d` of `o` set for the cell
+/// on the `+d` side) and the node's walls (`walled` the axes, `above` those
+/// with the solid on the `+d` side): among the cells on the water side of
+/// its walls, the missing ones must be exactly those on one side of two
+/// axes or more (a quarter around an edge, an eighth at a vertex); 0 for
+/// any other pattern, which takes no corner condition.
+fn reentrant_corner<const D: usize>(walled: u8, above: u8, present: impl Fn(usize) -> bool) -> u8 {
+    let cells = (0..1usize << D).filter(|&o| {
+        // On the water side of every wall: below a wall whose solid is above.
+        (0..D).all(|d| walled & (1 << d) == 0 || (((o >> d) & 1) == 0) == (above & (1 << d) != 0))
+    });
+    let missing: Vec<usize> = cells.clone().filter(|&o| !present(o)).collect();
+    let Some(&first) = missing.first() else { return 0 };
+    let free = !walled & ((1u8 << D) - 1);
+    // The axes across the corner: free axes along which every missing cell
+    // sits on the side `first` does.
+    let axes = (0..D).filter(|&d| free & (1 << d) != 0).fold(0u8, |a, d| {
+        if missing.iter().all(|&o| (o >> d) & 1 == (first >> d) & 1) {
+            a | 1 << d
+        } else {
+            a
+        }
+    });
+    let pattern = |o: usize| (0..D).all(|d| axes & (1 << d) == 0 || (o >> d) & 1 == (first >> d) & 1);
+    if axes.count_ones() < 2 || cells.clone().filter(|&o| pattern(o)).count() != missing.len() {
+        return 0;
+    }
+    let sides = (0..D).filter(|&d| axes & (1 << d) != 0 && (first >> d) & 1 == 1).fold(0u8, |s, d| s | 1 << (4 + d));
+    axes | sides
+}
+
+/// The axes a re-entrant corner coded `corner` holds of the velocity `v`:
+/// none unless `v` points into the missing wedge along every axis across
+/// it; then all of them if the node is `pushed` (it was still, and this
+/// step's acceleration drives it into the wedge: the water on its open
+/// sides presses it there and the two faces push back), else the axis of
+/// the smallest part alone (moving water runs along the nearer face, as at
+/// the convex corners of solids, [`crate::core::boundary::solids::apply_corner`]).
+///
+/// Out of line and cold: few nodes are corners.
+#[cold]
+#[inline(never)]
+fn corner_mask<const D: usize>(corner: u8, v: &Vector<D>, pushed: bool) -> u8 {
+    let (mut lo, mut lo_axis) = (f64::INFINITY, 0);
+    for d in 0..D {
+        if corner & (1 << d) == 0 {
+            continue;
+        }
+        let into = if corner & (1 << (4 + d)) != 0 { v[d] } else { -v[d] };
+        if into < 0.0 {
+            return 0;
+        }
+        if into < lo {
+            (lo, lo_axis) = (into, d);
+        }
+    }
+    if pushed {
+        corner & 0x0f
+    } else {
+        1 << lo_axis
     }
 }
 
@@ -372,12 +465,59 @@ mod tests {
         assert_eq!(at(1, 3), (0, 0b10), "ceiling of the upper channel: solid above");
         assert_eq!(at(0, 2), (0b01, 0), "left wall: solid to the left");
         assert_eq!(at(0, 1), (0b11, 0), "box corner: both");
-        assert_eq!(at(2, 1), (0, 0), "re-entrant corner (the brink): free");
+        assert_eq!((at(2, 1).0 & 0x0f, at(2, 1).1 & 0x0f), (0, 0), "re-entrant corner (the brink): no wall");
+        assert_eq!(nc.corner(m.node_index([2, 1])), 0b11, "the brink: a corner, missing cell below-left");
+        for (i, j) in [(1, 1), (0, 1), (2, 0), (3, 1), (4, 2)] {
+            assert_eq!(nc.corner(m.node_index([i, j])), 0, "({i}, {j}) is no corner");
+        }
         assert_eq!(at(2, 0), (0b11, 0), "foot of the drop face");
         assert_eq!(at(4, 2), (0, 0b01), "right wall: solid to the right");
         assert_eq!(at(3, 1), (0, 0), "interior");
         // Full volume: an interior node of a Kuhn mesh touches 6 triangles.
         assert!((nc.full_volume[m.node_index([3, 1])] - 6.0 * 0.5 / 3.0).abs() < 1e-12);
+    }
+
+    /// A re-entrant corner holds water that presses into its missing wedge
+    /// on both axes and lets water leave along either: at the brink of the
+    /// L, and along the vertical edge of a square hole in 3D (a pier),
+    /// also where that edge meets the floor.
+    #[test]
+    fn a_reentrant_corner_holds_what_presses_into_its_wedge() {
+        let m = l_shape();
+        let nc = NodeConditions::new(&m, WallKind::Slip, Contact::Separable);
+        let brink = m.node_index([2, 1]);
+        let v = |x, y| Vector::<2>::new(x, y);
+        assert_eq!(nc.contact_mask(brink, &v(-0.5, -1.0)), 0b01, "moving into the wedge: along the nearer face");
+        assert_eq!(nc.contact_mask(brink, &v(1.0, -1.0)), 0, "over the brink: free");
+        assert_eq!(nc.contact_mask(brink, &v(-1.0, 0.5)), 0, "up off the bed: free");
+        assert_eq!(nc.contact_mask(brink, &v(-1.0, -0.1)), 0b10, "back along the bed: the bed holds");
+        let mut a = v(-5.0, -6.0);
+        nc.apply_walls_to_acceleration(brink, &v(0.0, 0.0), &mut a, 1e-3);
+        assert_eq!(a, v(0.0, 0.0), "pushed into the wedge from rest: stays");
+        let mut a = v(-1.0, -9.81);
+        nc.apply_walls_to_acceleration(brink, &v(-0.2, -1.0), &mut a, 1e-3);
+        assert_eq!(a, v(0.2 / 1e-3, -9.81), "moving down into it: along the drop's face");
+        let bilateral = NodeConditions::new(&m, WallKind::Slip, Contact::Bilateral);
+        assert_eq!(bilateral.contact_mask(brink, &v(-0.5, -1.0)), 0, "bilateral: free, as before");
+
+        let mut pier = GridMesh::<3>::new(1.0, [0, 0, 0], [4, 2, 4]);
+        for c in 0..pier.cell_count() {
+            let [i, _, k] = pier.cell_coords(c);
+            if !(i >= 2 && k >= 2) {
+                pier.set_kind(c, CellKind::Domain);
+            }
+        }
+        let nc = NodeConditions::new(&pier, WallKind::Slip, Contact::Separable);
+        let code = 0b101 | 1 << 4 | 1 << 6;
+        for j in [0, 1] {
+            let n = pier.node_index([2, j, 2]);
+            assert_eq!(nc.corner(n), code, "edge node at height {j}");
+            let (w, mut a) = (Vector::<3>::zeros(), Vector::<3>::new(3.0, -9.81, 2.0));
+            nc.apply_walls_to_acceleration(n, &w, &mut a, 1e-3);
+            assert_eq!((a[0], a[2]), (0.0, 0.0), "pushed into the pier at height {j}");
+            assert_eq!(nc.contact_mask(n, &Vector::<3>::new(-0.3, 0.2, 0.1)), 0, "away from it at height {j}");
+        }
+        assert_eq!(nc.corner(pier.node_index([3, 1, 2])), 0, "on the pier's face: a wall, no corner");
     }
 
     #[test]
