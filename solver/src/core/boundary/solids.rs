@@ -13,11 +13,12 @@
 //! **solid node**: it takes the wall condition with the normal of the
 //! nearest surface point, [`crate::core::boundary::walls::apply_wall_normal`].
 //! A node on a corner where a polygon solid is convex (the brink of an
-//! overfall, the crest edge of a dyke) takes the condition of both faces
-//! that meet there, [`apply_corner`]: it may move along either face or away
-//! from both, but not into the solid's wedge. Left free (as the re-entrant
-//! corners of the boxes are, and as it still is with a bilateral contact
-//! and on triangle surfaces), it let the water next to a dyke's upstream
+//! overfall, the crest edge of a dyke), or on a convex edge of a triangle
+//! surface, takes the condition of both faces that meet there,
+//! [`apply_corner`]: it may move along either face or away from both, but
+//! not into the solid's wedge (held on both faces when still and driven
+//! into it, sliding along the nearer face when moving). Left free (as it
+//! still is with a bilateral contact), it let the water next to a dyke's upstream
 //! crest edge be driven into the slope below it; put back on the surface
 //! there, a clump of points gathered at one spot and the head over the
 //! crest rose from +12 % to +17 % (docs/VALIDATION.md).

@@ -2,11 +2,15 @@
 //!
 //! A node is on a wall normal to axis `d` when all the mesh cells around it
 //! lie on one side along `d`; the solid is on the other side. A node at a
-//! re-entrant corner of the domain (the brink of a free overfall) has cells
-//! on both sides along every axis and is left free, so water leaves the
-//! corner without the vertical fixity the paper blames for its high bed
-//! pressure; a point that would cut the corner into the solid is put back on
-//! the wall by the point pass ([`crate::core::point_pass`]).
+//! re-entrant corner of the domain (the brink of a free overfall, the edge
+//! of a submerged step) has cells on both sides along the axes across it.
+//! It holds only water that the step drives into the missing wedge: all
+//! those axes if the node was still (at rest the water on its open sides
+//! pushes it there), the axis of the smallest part if it was moving. Water
+//! leaving the corner, as over a brink, is free, without the vertical
+//! fixity the paper blames for its high bed pressure; a point that would
+//! cut the corner into the solid is put back on the wall by the point pass
+//! ([`crate::core::point_pass`]).
 //!
 //! **Separable contact** (the default): water presses on a wall but does not
 //! pull on it. With `n` the normal pointing into the solid, a nodal velocity
