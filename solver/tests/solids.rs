@@ -563,22 +563,28 @@ fn a_plate_given_as_a_surface_holds_still_water_as_its_polygon_does() {
 }
 
 /// Still water over a submerged step (2D, cell 0.02 m) and around a square
-/// pier (3D, cell 0.02 m), each given as missing boxes and as a solid,
-/// 0.3 s: every point stays below 1e-3 m/s and every element deeper than a
-/// quarter of the depth holds its pressure within 1 % of hydrostatic (the
-/// at-rest targets of issue 12; measured 0.006 %, 0.017 %, 0.004 % and
-/// 0.56 %, and 4e-7, 4e-6, 5e-7 and 1.3e-4 m/s: the prism pier is the
-/// loosest).
+/// pier (3D, cell 0.02 m), each given as missing boxes and as a solid, and
+/// around corners between grid lines (the step at cell 0.04 m, its top
+/// mid-cell; a twelve-sided pier whose edges pass no node), 0.3 s: every
+/// point stays below 1e-3 m/s and every element deeper than a quarter of
+/// the depth holds its pressure within 1 % of hydrostatic (the at-rest
+/// targets of issue 12; measured 0.006 %, 0.006 %, 0.005 %, 0.004 %,
+/// 0.004 % and 0.007 %, every speed 1e-6 m/s or less; the build before
+/// read 0.017 % and 4e-6 m/s for the polygon step, 0.56 % and 1.3e-4 m/s
+/// for the prism, and broke down on the last two: 114 %, 0.26 m/s and
+/// 1 417 %, 0.17 m/s).
 /// The step's upstream and downstream edges and the pier's four vertical
 /// edges are re-entrant corners of the water. Left free (the box rule) or
 /// sliding along one face (the solids' rule) before, they were pushed into
 /// the step or the pier by the water on their three open sides: at cell
 /// 0.01 m the step ran at 3.9 m/s by 1 s (as boxes; 5.9 m/s as a polygon)
 /// and the pier at 2.5 m/s by 0.2 s (as boxes; 1.1 m/s as a prism;
-/// docs/VALIDATION.md, "Corners under water").
+/// docs/VALIDATION.md, "Corners under water"). Corners between grid lines
+/// push the nodes of the cell around them through both faces
+/// (docs/VALIDATION.md, "Corners between grid lines").
 #[test]
 fn still_water_stays_still_around_submerged_corners() {
-    let step = |solid: bool| {
+    let step = |solid: bool, cell: f64| {
         let (boxes, solids) = if solid {
             (
                 "[{ min = [0.0, 0.0], max = [1.0, 0.3] }]",
@@ -591,22 +597,29 @@ fn still_water_stays_still_around_submerged_corners() {
             )
         };
         format!(
-            "name = \"step\"\ndimension = 2\ngravity = [0.0, -9.81]\n[mesh]\ncell = 0.02\nboxes = {boxes}\n{solids}\n\
+            "name = \"step\"\ndimension = 2\ngravity = [0.0, -9.81]\n[mesh]\ncell = {cell}\nboxes = {boxes}\n{solids}\n\
              [[water]]\nmin = [0.0, 0.0]\nmax = [1.0, 0.2]\nstress = \"hydrostatic\""
         )
     };
-    let pier = |solid: bool| {
+    // A pier whose twelve vertical edges lie between grid lines.
+    let round: Vec<[f64; 2]> = (0..12)
+        .map(|k| {
+            let a = std::f64::consts::TAU * k as f64 / 12.0 + 0.1;
+            [0.12 + 0.05 * a.cos(), 0.12 + 0.05 * a.sin()]
+        })
+        .collect();
+    let pier = |solid: bool, polygon: &str| {
         let (boxes, solids) = if solid {
             (
-                "[{ min = [0.0, 0.0, 0.0], max = [0.24, 0.3, 0.24] }]",
-                "[[solids]]\npolygon = [[0.08, 0.08], [0.16, 0.08], [0.16, 0.16], [0.08, 0.16]]\n\
-                 extrude = { axis = \"y\", from = -0.1, to = 0.4 }",
+                "[{ min = [0.0, 0.0, 0.0], max = [0.24, 0.3, 0.24] }]".to_string(),
+                format!("[[solids]]\npolygon = {polygon}\nextrude = {{ axis = \"y\", from = -0.1, to = 0.4 }}"),
             )
         } else {
             (
                 "[{ min = [0.0, 0.0, 0.0], max = [0.08, 0.3, 0.24] }, { min = [0.16, 0.0, 0.0], max = [0.24, 0.3, 0.24] }, \
-                 { min = [0.08, 0.0, 0.0], max = [0.16, 0.3, 0.08] }, { min = [0.08, 0.0, 0.16], max = [0.16, 0.3, 0.24] }]",
-                "",
+                 { min = [0.08, 0.0, 0.0], max = [0.16, 0.3, 0.08] }, { min = [0.08, 0.0, 0.16], max = [0.16, 0.3, 0.24] }]"
+                    .to_string(),
+                String::new(),
             )
         };
         format!(
@@ -614,11 +627,15 @@ fn still_water_stays_still_around_submerged_corners() {
              [[water]]\nmin = [0.0, 0.0, 0.0]\nmax = [0.24, 0.2, 0.24]\nstress = \"hydrostatic\""
         )
     };
+    let square = "[[0.08, 0.08], [0.16, 0.08], [0.16, 0.16], [0.08, 0.16]]";
     for (what, text) in [
-        ("step as boxes", step(false)),
-        ("step as a polygon", step(true)),
-        ("pier as boxes", pier(false)),
-        ("pier as a prism", pier(true)),
+        ("step as boxes", step(false, 0.02)),
+        ("step as a polygon", step(true, 0.02)),
+        // Its top edges mid-cell: corners between grid lines.
+        ("step as a polygon, cell 0.04 m", step(true, 0.04)),
+        ("pier as boxes", pier(false, square)),
+        ("pier as a prism", pier(true, square)),
+        ("twelve-sided pier", pier(true, &format!("{round:?}"))),
     ] {
         let text = format!(
             "{text}\n[time]\nend = 0.3\n[[metrics]]\nname = \"hydrostatic_error\"\n[[metrics]]\nname = \"max_speed\"\n"

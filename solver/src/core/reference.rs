@@ -162,8 +162,8 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         })
         .collect();
     // The solids' walls.
-    let mut touching = vec![false; solids.nodes.len()];
-    solids.apply_to_accelerations(nc, &m, &mv, &held, &mut accel, dt, &mut touching);
+    let (mut touching, mut pinned) = (vec![false; solids.nodes.len()], vec![false; solids.nodes.len()]);
+    solids.apply_to_accelerations(nc, &m, &mv, &held, &mut accel, dt, &mut touching, &mut pinned);
 
     // Point velocities, then the classical MUSL remap of the updated momentum.
     let mut mv1 = vec![Vector::<D>::zeros(); nn];
@@ -177,7 +177,7 @@ pub(crate) fn step<const D: usize>(sim: &Simulation<D>, dt: f64) -> (Particles<D
         }
     }
     let mut u1: Vec<Vector<D>> = (0..nn).map(|nd| node_velocity(nd, &mv1[nd], Some(held[nd]), t1)).collect();
-    solids.hold_velocities(nc, &m, &held, &touching, &mut u1);
+    solids.hold_velocities(nc, &m, &held, &touching, &pinned, &mut u1);
     // Detached points take the nodal velocity, the others keep their update.
     for (i, l) in locs.iter().enumerate() {
         p.v[i] = if detached[l.elem] {

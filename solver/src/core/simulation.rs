@@ -112,6 +112,9 @@ pub struct Simulation<const D: usize> {
     pub(crate) held: Vec<u8>,
     /// Per solid node, whether its solid held it this step.
     pub(crate) solid_touching: Vec<bool>,
+    /// Per solid node, whether its corner held it on both faces this step
+    /// (decided with the accelerations, kept by the remapped velocity).
+    solid_pinned: Vec<bool>,
     smoothing: SmoothingScratch,
     /// The shift of each element's points this step, under point shifting.
     shifts: Vec<Vector<D>>,
@@ -169,6 +172,7 @@ impl<const D: usize> Simulation<D> {
             acc: (0..threads).map(|_| Accum::new(nodes, slots)).collect(),
             held: vec![0; nodes],
             solid_touching: vec![false; solid_nodes],
+            solid_pinned: vec![false; solid_nodes],
             smoothing: SmoothingScratch::new(nodes),
             shifts: Vec::new(),
             sort: SortScratch::default(),
@@ -391,7 +395,7 @@ impl<const D: usize> Simulation<D> {
         nodal_accelerations(grid, acc, &bounds.nodes, &self.gravity, dt, &mut self.held, inflow_a);
         let (nodes, held) = (&bounds.nodes, &self.held);
         if !bounds.solids.is_empty() {
-            let touching = &mut self.solid_touching;
+            let (touching, pinned) = (&mut self.solid_touching, &mut self.solid_pinned);
             bounds.solids.apply_to_accelerations(
                 nodes,
                 &grid.mass,
@@ -400,6 +404,7 @@ impl<const D: usize> Simulation<D> {
                 &mut grid.accel,
                 dt,
                 touching,
+                pinned,
             );
         }
     }
@@ -415,7 +420,8 @@ impl<const D: usize> Simulation<D> {
         let solids = &self.bounds.solids;
         if !solids.is_empty() {
             let grid = &mut self.grid;
-            solids.hold_velocities(nodes, &grid.mass, held, &self.solid_touching, &mut grid.velocity);
+            let (touching, pinned) = (&self.solid_touching, &self.solid_pinned);
+            solids.hold_velocities(nodes, &grid.mass, held, touching, pinned, &mut grid.velocity);
         }
     }
 

@@ -166,6 +166,24 @@ impl Polygon {
         Some([inward((k + n - 1) % n), inward(k)])
     }
 
+    /// The normals into the solid of the outer faces of the convex
+    /// vertices strictly within `h` of `(x, y)` along each axis (within a
+    /// grid node's support), if there are any and they are consecutive
+    /// along the polygon and turn by less than half a turn together.
+    fn support_faces(&self, x: f64, y: f64, h: f64) -> Option<[V2; 2]> {
+        let (p, n, lim) = (V2::new(x, y), self.vertices.len(), h * (1.0 - 1e-9));
+        let near = |k: usize| self.convex[k] && (self.vertices[k] - p).abs().max_element() < lim;
+        // The first vertex of the run: near, with its predecessor not.
+        let first = (0..n).find(|&k| near(k) && !near((k + n - 1) % n))?;
+        let count = (0..n).take_while(|&i| near((first + i) % n)).count();
+        if (0..n).filter(|&k| near(k)).count() != count {
+            return None;
+        }
+        let inward = |s: usize| -self.line.segment(s as u32).normal().unwrap_or(V2::ZERO);
+        let (a, b) = (inward((first + n - 1) % n), inward((first + count - 1) % n));
+        (a.perp_dot(b) > 1e-9).then_some([a, b])
+    }
+
     /// Nearest boundary point, normal into the solid there, inside flag,
     /// distance, and whether the nearest feature is a convex vertex.
     fn project(&self, x: f64, y: f64) -> ([f64; 2], [f64; 2], bool, f64, bool) {
@@ -443,6 +461,33 @@ impl Shape {
         }
     }
 
+    /// For a grid node at `x` whose support (the cells around it, edge `h`)
+    /// holds convex corners of the solid between grid lines: the normals
+    /// into the solid of the two outer faces that meet there (the first
+    /// and last faces of the run of corners), whose wedge takes the
+    /// pressure the water puts on the node through both faces. For a
+    /// polygon and a prism away from its caps; `None` elsewhere (a
+    /// triangle surface, a run of corners that is not convex).
+    pub fn support_faces<const D: usize>(&self, x: &Vector<D>, h: f64) -> Option<[Vector<D>; 2]> {
+        let (poly, axes) = match self {
+            Shape::Polygon(p) => (p, [0, 1, 2]),
+            Shape::Surface(Surface { extrusion: Some(e), .. }) if D == 3 => {
+                let w = x[e.axes[2]];
+                if w - h <= e.from || w + h >= e.to {
+                    return None;
+                }
+                (&e.polygon, e.axes)
+            }
+            Shape::Surface(_) => return None,
+        };
+        let faces = poly.support_faces(x[axes[0]], x[axes[1]], h)?;
+        Some(faces.map(|f| {
+            let mut v = Vector::<D>::zeros();
+            (v[axes[0]], v[axes[1]]) = (f.x, f.y);
+            v
+        }))
+    }
+
     /// The part of the triangle `tri` inside a polygon solid: its area and
     /// centroid, exact. `None` for a triangle surface.
     ///
@@ -670,6 +715,47 @@ mod tests {
         );
         assert!(l.corner_faces(&v2(1.0, 1.0)).is_none());
         assert!(l.corner_faces(&v2(2.0, 1.0)).is_some());
+    }
+
+    /// A node whose cells hold a convex corner between grid lines takes
+    /// the two faces that meet there; one whose cells reach a single face
+    /// (or a corner exactly a cell away, on their edge) does not; nor does
+    /// a plate thinner than the cells, whose faces oppose each other.
+    #[test]
+    fn corners_within_a_nodes_cells_give_their_two_faces() {
+        let step = Shape::Polygon(Polygon::new(&[[0.4, -0.1], [0.6, -0.1], [0.6, 0.1], [0.4, 0.1]]).unwrap());
+        let h = 0.04;
+        let (left, top, right) = (v2(1.0, 0.0), v2(0.0, -1.0), v2(-1.0, 0.0));
+        let same = |f: Option<[Vector<2>; 2]>, a: Vector<2>, b: Vector<2>| {
+            f.is_some_and(|[p, q]| {
+                ((p - a).norm() < 1e-12 && (q - b).norm() < 1e-12) || ((p - b).norm() < 1e-12 && (q - a).norm() < 1e-12)
+            })
+        };
+        for x in [v2(0.4, 0.08), v2(0.4, 0.12), v2(0.37, 0.13), v2(0.43, 0.07)] {
+            assert!(same(step.support_faces(&x, h), left, top), "{x:?}: {:?}", step.support_faces(&x, h));
+        }
+        assert!(same(step.support_faces(&v2(0.58, 0.12), h), top, right));
+        for x in [v2(0.44, 0.12), v2(0.48, 0.08), v2(0.4, 0.04), v2(0.36, 0.1), v2(0.5, 0.1)] {
+            assert_eq!(step.support_faces(&x, h), None, "{x:?}");
+        }
+        // Several corners of a fine polygon: the outer faces of the run.
+        let k = 24;
+        let ring: Vec<[f64; 2]> = (0..k)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / k as f64;
+                [0.5 + 0.05 * a.cos(), 0.5 + 0.05 * a.sin()]
+            })
+            .collect();
+        let round = Shape::Polygon(Polygon::new(&ring).unwrap());
+        let [a, b] = round.support_faces(&v2(0.55, 0.5), 0.02).unwrap();
+        // Vertices at angles −15° … 15° are within the cells: faces from
+        // −22.5° to 22.5°, normals pointing inwards.
+        let angle = |n: Vector<2>| (-n[1]).atan2(-n[0]).to_degrees();
+        let (lo, hi) = (angle(a).min(angle(b)), angle(a).max(angle(b)));
+        assert!((lo + 22.5).abs() < 1e-9 && (hi - 22.5).abs() < 1e-9, "{lo} {hi}");
+        // A plate a quarter cell thick: its faces oppose, no wedge.
+        let plate = Shape::Polygon(Polygon::new(&[[0.4, 0.0], [0.41, 0.0], [0.41, 0.1], [0.4, 0.1]]).unwrap());
+        assert_eq!(plate.support_faces(&v2(0.4, 0.12), 0.04), None);
     }
 
     #[test]

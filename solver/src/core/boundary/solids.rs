@@ -17,7 +17,9 @@
 //! surface, takes the condition of both faces that meet there,
 //! [`apply_corner`]: it may move along either face or away from both, but
 //! not into the solid's wedge (held on both faces when still and driven
-//! into it, sliding along the nearer face when moving). Left free (as it
+//! into it, sliding along the nearer face when moving). So does a node of
+//! a cut cell whose cells hold such corners between grid lines
+//! ([`Shape::support_faces`]): the water presses it through both faces. Left free (as it
 //! still is with a bilateral contact), it let the water next to a dyke's upstream
 //! crest edge be driven into the slope below it; put back on the surface
 //! there, a clump of points gathered at one spot and the head over the
@@ -32,7 +34,7 @@
 //! scene without solids has empty lists and pays one test per step and
 //! block of points.
 
-use crate::core::boundary::walls::{apply_wall_normal, Contact, NodeConditions, WallKind};
+use crate::core::boundary::walls::{apply_wall_normal, still_before, Contact, NodeConditions, WallKind};
 use crate::core::geometry::Geometry;
 use crate::core::mesh::{simplices_per_cell, Vector, MAX_NODES};
 use crate::core::solids::{Projection, Shape};
@@ -178,20 +180,25 @@ pub fn apply_corner<const D: usize>(
     let touching = a >= 0.0 && b >= 0.0;
     if touching {
         match walls {
-            WallKind::Slip if pushed => {
-                // Off along n, then along the part of m orthogonal to n.
-                *v -= n * a;
-                let m = m - n * n.dot(m);
-                let l2 = m.norm_squared();
-                if l2 > 1e-18 {
-                    *v -= m * (v.dot(&m) / l2);
-                }
-            }
+            WallKind::Slip if pushed => hold_faces(v, n, m),
             WallKind::Slip => *v -= face * a.min(b),
             WallKind::NoSlip => *v = Vector::<D>::zeros(),
         }
     }
     (touching, face)
+}
+
+/// Takes off `v` its parts along both `n` and `m`: what a corner holding
+/// both faces leaves, the velocity along the edge where they meet (none in 2D).
+#[inline]
+fn hold_faces<const D: usize>(v: &mut Vector<D>, n: &Vector<D>, m: &Vector<D>) {
+    // Off along n, then along the part of m orthogonal to n.
+    *v -= n * v.dot(n);
+    let m = m - n * n.dot(m);
+    let l2 = m.norm_squared();
+    if l2 > 1e-18 {
+        *v -= m * (v.dot(&m) / l2);
+    }
 }
 
 impl<const D: usize> SolidNode<D> {
@@ -281,6 +288,14 @@ impl<const D: usize> SolidWalls<D> {
                 let Some([a, b]) = faces else { continue };
                 normal = a;
                 Some(b)
+            } else if contact == Contact::Separable && of_cut[n] {
+                // Corners between grid lines: the water presses the node
+                // through both faces, so it is held as on a corner.
+                let faces = shapes[solid].support_faces(&x, h);
+                if let Some([a, _]) = faces {
+                    normal = a;
+                }
+                faces.map(|[_, b]| b)
             } else {
                 None
             };
@@ -382,10 +397,11 @@ impl<const D: usize> SolidWalls<D> {
         accel: &mut [Vector<D>],
         dt: f64,
         touching: &mut [bool],
+        pinned: &mut [bool],
     ) {
-        for (s, t) in self.nodes.iter().zip(touching.iter_mut()) {
+        for ((s, t), pin) in self.nodes.iter().zip(touching.iter_mut()).zip(pinned.iter_mut()) {
             let n = s.node as usize;
-            *t = false;
+            (*t, *pin) = (false, false);
             if mass[n] <= 0.0 || nc.inflow[n] != crate::core::boundary::NO_INFLOW {
                 continue;
             }
@@ -404,9 +420,9 @@ impl<const D: usize> SolidWalls<D> {
             let trial = momentum[n] / mass[n] + accel[n] * dt;
             let mut reached = trial;
             let normal;
-            // Still before the step: what it adds outweighs what the node had.
-            let pushed = (momentum[n] / mass[n]).norm_squared() <= (accel[n] * dt).norm_squared();
+            let pushed = still_before(&(momentum[n] / mass[n]), &accel[n], dt);
             (*t, normal) = s.wall(&mut reached, walls, self.contact, pushed);
+            *pin = *t && pushed && s.corner.is_some();
             hold_both(*t, &normal, held[n], &mut reached);
             // What the walls take off (components they leave are kept exactly).
             accel[n] += (reached - trial) / dt;
@@ -415,17 +431,19 @@ impl<const D: usize> SolidWalls<D> {
 
     /// The solid walls on the remapped nodal velocities: the nodes the
     /// step's accelerations found touching (`touching`) stay held, whatever
-    /// the sign of what is left of their normal velocity, and the axes the
-    /// box walls held (`held`) too.
+    /// the sign of what is left of their normal velocity, the corners they
+    /// pinned (`pinned`) on both faces, and the axes the box walls held
+    /// (`held`) too.
     pub fn hold_velocities(
         &self,
         nc: &NodeConditions,
         mass: &[f64],
         held: &[u8],
         touching: &[bool],
+        pinned: &[bool],
         velocity: &mut [Vector<D>],
     ) {
-        for (s, &t) in self.nodes.iter().zip(touching) {
+        for ((s, &t), &pin) in self.nodes.iter().zip(touching).zip(pinned) {
             let n = s.node as usize;
             if !t || mass[n] <= 0.0 || nc.inflow[n] != crate::core::boundary::NO_INFLOW {
                 continue;
@@ -437,7 +455,16 @@ impl<const D: usize> SolidWalls<D> {
             }
             let walls = self.walls[s.solid as usize];
             let normal = match &s.corner {
-                // A corner holds the face its velocity presses on, if any.
+                // A corner the step pinned holds both faces, as the axes
+                // of a box corner stay held.
+                Some(m) if pin => {
+                    match walls {
+                        WallKind::Slip => hold_faces(v, &s.normal, m),
+                        WallKind::NoSlip => *v = Vector::<D>::zeros(),
+                    }
+                    s.normal
+                }
+                // Otherwise it holds the face its velocity presses on, if any.
                 Some(m) => {
                     let (touching, normal) = apply_corner(v, &s.normal, m, walls, false);
                     if !touching {

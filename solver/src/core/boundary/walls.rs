@@ -269,8 +269,7 @@ impl NodeConditions {
             Self::hold(mask, a);
             return mask;
         }
-        // Still before the step: what it adds outweighs what the node had.
-        let pushed = v.norm_squared() <= (*a * dt).norm_squared();
+        let pushed = still_before(v, a, dt);
         let mask = self.contact_mask_pushed(n, &(v + *a * dt), pushed);
         for d in 0..D {
             if mask & (1 << d) != 0 {
@@ -279,6 +278,17 @@ impl NodeConditions {
         }
         mask
     }
+}
+
+/// Whether a node of velocity `v` was still before a step that gives it the
+/// acceleration `a` over `dt`: what the step adds outweighs what it had. A
+/// corner holds such a node on all its faces when the step drives it into
+/// the solid's wedge (the water around a submerged corner at rest), and
+/// lets a moving one slide along the nearer face (docs/METHOD.md, "Walls
+/// and corners").
+#[inline]
+pub fn still_before<const D: usize>(v: &Vector<D>, a: &Vector<D>, dt: f64) -> bool {
+    v.norm_squared() <= (a * dt).norm_squared()
 }
 
 /// The re-entrant corner at a node, as [`NodeConditions::corner`] codes it,
