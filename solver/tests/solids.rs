@@ -565,14 +565,14 @@ fn a_plate_given_as_a_surface_holds_still_water_as_its_polygon_does() {
 /// Still water over a submerged step (2D, cell 0.02 m) and around a square
 /// pier (3D, cell 0.02 m), each given as missing boxes and as a solid, and
 /// around corners between grid lines (the step at cell 0.04 m, its top
-/// mid-cell; a twelve-sided pier whose edges pass no node), 0.3 s: every
+/// mid-cell; piers of 12 and 48 sides whose edges pass no node), 0.3 s: every
 /// point stays below 1e-3 m/s and every element deeper than a quarter of
 /// the depth holds its pressure within 1 % of hydrostatic (the at-rest
 /// targets of issue 12; measured 0.006 %, 0.006 %, 0.005 %, 0.004 %,
-/// 0.004 % and 0.007 %, every speed 1e-6 m/s or less; the build before
-/// read 0.017 % and 4e-6 m/s for the polygon step, 0.56 % and 1.3e-4 m/s
-/// for the prism, and broke down on the last two: 114 %, 0.26 m/s and
-/// 1 417 %, 0.17 m/s).
+/// 0.004 %, 0.007 % and 0.049 %, every speed 1e-6 m/s or less; the build
+/// before read 0.017 % and 4e-6 m/s for the polygon step, 0.56 % and
+/// 1.3e-4 m/s for the prism, and broke down on the last three: 114 %,
+/// 0.26 m/s; 1 417 %, 0.17 m/s; 3 499 %, 0.10 m/s).
 /// The step's upstream and downstream edges and the pier's four vertical
 /// edges are re-entrant corners of the water. Left free (the box rule) or
 /// sliding along one face (the solids' rule) before, they were pushed into
@@ -601,13 +601,17 @@ fn still_water_stays_still_around_submerged_corners() {
              [[water]]\nmin = [0.0, 0.0]\nmax = [1.0, 0.2]\nstress = \"hydrostatic\""
         )
     };
-    // A pier whose twelve vertical edges lie between grid lines.
-    let round: Vec<[f64; 2]> = (0..12)
-        .map(|k| {
-            let a = std::f64::consts::TAU * k as f64 / 12.0 + 0.1;
-            [0.12 + 0.05 * a.cos(), 0.12 + 0.05 * a.sin()]
-        })
-        .collect();
+    // Piers whose vertical edges lie between grid lines: twelve sides, and
+    // 48 (their edges under half a cell, cut cells with slivers).
+    let round = |n: usize, r: f64, c: [f64; 2], a: f64| {
+        let ring: Vec<[f64; 2]> = (0..n)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / n as f64 + a;
+                [c[0] + r * a.cos(), c[1] + r * a.sin()]
+            })
+            .collect();
+        format!("{ring:?}")
+    };
     let pier = |solid: bool, polygon: &str| {
         let (boxes, solids) = if solid {
             (
@@ -635,7 +639,8 @@ fn still_water_stays_still_around_submerged_corners() {
         ("step as a polygon, cell 0.04 m", step(true, 0.04)),
         ("pier as boxes", pier(false, square)),
         ("pier as a prism", pier(true, square)),
-        ("twelve-sided pier", pier(true, &format!("{round:?}"))),
+        ("twelve-sided pier", pier(true, &round(12, 0.05, [0.12, 0.12], 0.1))),
+        ("48-sided pier", pier(true, &round(48, 0.06, [0.121, 0.118], 0.05))),
     ] {
         let text = format!(
             "{text}\n[time]\nend = 0.3\n[[metrics]]\nname = \"hydrostatic_error\"\n[[metrics]]\nname = \"max_speed\"\n"

@@ -11,7 +11,9 @@
 //! node of a cut cell whose signed distance to a solid is at most `reach`
 //! (in cells; nodes inside the solid have negative distances), is a
 //! **solid node**: it takes the wall condition with the normal of the
-//! nearest surface point, [`crate::core::boundary::walls::apply_wall_normal`].
+//! nearest surface point, [`crate::core::boundary::walls::apply_wall_normal`]
+//! (a node inside the solid, with the direction in which the water of its
+//! cells presses it, [`open_gradient`]).
 //! A node on a corner where a polygon solid is convex (the brink of an
 //! overfall, the crest edge of a dyke), or on a convex edge of a triangle
 //! surface, takes the condition of both faces that meet there,
@@ -120,6 +122,27 @@ fn open_support<const D: usize>(geo: &Geometry<D>) -> Vec<f64> {
         }
     }
     support
+}
+
+/// Per node, `Σ_e φ_e V_e ∇N` over the present elements around it: the
+/// direction of the force a uniform pressure in the water around the node
+/// puts on it (zero where water surrounds it, into the solid next to one).
+fn open_gradient<const D: usize>(geo: &Geometry<D>) -> Vec<Vector<D>> {
+    let mesh = &geo.mesh;
+    let ns = simplices_per_cell(D);
+    let share: std::collections::HashMap<u32, f64> = geo.carving.fractions.iter().copied().collect();
+    let ve = mesh.element_volume();
+    let mut sum = vec![Vector::<D>::zeros(); mesh.node_count()];
+    for c in (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()) {
+        for e in c * ns..(c + 1) * ns {
+            let phi = share.get(&(e as u32)).copied().unwrap_or(1.0);
+            let (nodes, grads) = (mesh.element_nodes(e), mesh.element_grads(e));
+            for j in 0..=D {
+                sum[nodes[j]] += grads[j] * (phi * ve);
+            }
+        }
+    }
+    sum
 }
 
 /// The nearest of several solids to `x` (the one it is deepest in, if any):
@@ -267,6 +290,7 @@ impl<const D: usize> SolidWalls<D> {
             }
         }
         let support = open_support(geo);
+        let pressed = open_gradient(geo);
         let mut distance = vec![f64::INFINITY; nn];
         let mut nodes = Vec::new();
         for n in (0..nn).filter(|&n| near[n]) {
@@ -299,6 +323,12 @@ impl<const D: usize> SolidWalls<D> {
             } else {
                 None
             };
+            // A node inside the solid: the water presses it where the
+            // surface crosses its cells, which need not be its nearest point.
+            let g = pressed[n];
+            if corner.is_none() && p.distance < 0.0 && g.norm() > 1e-9 * h.powi(D as i32 - 1) {
+                normal = g.normalize();
+            }
             nodes.push(SolidNode {
                 node: n as u32,
                 normal,
