@@ -21,9 +21,10 @@
 //! not into the solid's wedge (held on both faces when still and driven
 //! into it, sliding along the nearer face when moving). So does a node of
 //! a cut cell whose cells hold such corners between grid lines
-//! ([`Shape::support_faces`]): the water presses it through both faces. Left free (as it
-//! still is with a bilateral contact), it let the water next to a dyke's upstream
-//! crest edge be driven into the slope below it; put back on the surface
+//! ([`Shape::support_faces`]): the water presses it through both faces.
+//! Left free (as it still is with a bilateral contact), a corner node let
+//! the water next to a dyke's upstream crest edge be driven into the slope
+//! below it; put back on the surface
 //! there, a clump of points gathered at one spot and the head over the
 //! crest rose from +12 % to +17 % (docs/VALIDATION.md).
 //!
