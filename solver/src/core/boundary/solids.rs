@@ -13,7 +13,7 @@
 //! **solid node**: it takes the wall condition with the normal of the
 //! nearest surface point, [`crate::core::boundary::walls::apply_wall_normal`]
 //! (a node inside the solid, with the direction in which the water of its
-//! cells presses it, [`open_gradient`]).
+//! cells presses it, [`open_support`]).
 //! A node on a corner where a polygon solid is convex (the brink of an
 //! overfall, the crest edge of a dyke), or on a convex edge of a triangle
 //! surface, takes the condition of both faces that meet there,
@@ -106,44 +106,29 @@ pub struct SolidWalls<const D: usize> {
 /// "Trapezoid at rest, ninth round").
 pub const LIGHT_SUPPORT: f64 = 0.001;
 
-/// Per node, the open volume of the present elements around it: each
-/// element's open share of its volume, split equally among its nodes.
-fn open_support<const D: usize>(geo: &Geometry<D>) -> Vec<f64> {
-    let mesh = &geo.mesh;
-    let ns = simplices_per_cell(D);
-    let share: std::collections::HashMap<u32, f64> = geo.carving.fractions.iter().copied().collect();
-    let ve = mesh.element_volume() / (D as f64 + 1.0);
-    let mut support = vec![0.0; mesh.node_count()];
-    for c in (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()) {
-        for e in c * ns..(c + 1) * ns {
-            let phi = share.get(&(e as u32)).copied().unwrap_or(1.0);
-            for &n in &mesh.element_nodes(e)[..=D] {
-                support[n] += phi * ve;
-            }
-        }
-    }
-    support
-}
-
-/// Per node, `Σ_e φ_e V_e ∇N` over the present elements around it: the
-/// direction of the force a uniform pressure in the water around the node
-/// puts on it (zero where water surrounds it, into the solid next to one).
-fn open_gradient<const D: usize>(geo: &Geometry<D>) -> Vec<Vector<D>> {
+/// Per node, from the present elements around it (one pass): its open
+/// volume, each element's open share of its volume split equally among
+/// its nodes; and `Σ_e φ_e V_e ∇N`, the direction of the force a uniform
+/// pressure in the water around the node puts on it (zero where water
+/// surrounds it, into the solid next to one).
+fn open_support<const D: usize>(geo: &Geometry<D>) -> (Vec<f64>, Vec<Vector<D>>) {
     let mesh = &geo.mesh;
     let ns = simplices_per_cell(D);
     let share: std::collections::HashMap<u32, f64> = geo.carving.fractions.iter().copied().collect();
     let ve = mesh.element_volume();
-    let mut sum = vec![Vector::<D>::zeros(); mesh.node_count()];
+    let mut support = vec![0.0; mesh.node_count()];
+    let mut pressed = vec![Vector::<D>::zeros(); mesh.node_count()];
     for c in (0..mesh.cell_count()).filter(|&c| mesh.kind(c).present()) {
         for e in c * ns..(c + 1) * ns {
-            let phi = share.get(&(e as u32)).copied().unwrap_or(1.0);
+            let open = share.get(&(e as u32)).copied().unwrap_or(1.0) * ve;
             let (nodes, grads) = (mesh.element_nodes(e), mesh.element_grads(e));
             for j in 0..=D {
-                sum[nodes[j]] += grads[j] * (phi * ve);
+                support[nodes[j]] += open / (D as f64 + 1.0);
+                pressed[nodes[j]] += grads[j] * open;
             }
         }
     }
-    sum
+    (support, pressed)
 }
 
 /// The nearest of several solids to `x` (the one it is deepest in, if any):
@@ -290,8 +275,7 @@ impl<const D: usize> SolidWalls<D> {
                 }
             }
         }
-        let support = open_support(geo);
-        let pressed = open_gradient(geo);
+        let (support, pressed) = open_support(geo);
         let mut distance = vec![f64::INFINITY; nn];
         let mut nodes = Vec::new();
         for n in (0..nn).filter(|&n| near[n]) {
