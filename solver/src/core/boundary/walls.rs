@@ -210,7 +210,7 @@ impl NodeConditions {
                 }
             }
             if below >= 0x10 {
-                m |= corner_mask::<D>((below >> 4) | (above & 0xf0), v, pushed);
+                m |= corner_mask::<D>(self.corner(n), v, pushed);
             }
             m
         };
