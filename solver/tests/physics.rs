@@ -538,3 +538,35 @@ fn a_stray_droplet_moves_no_metric() {
     assert_eq!(stray.metrics[1].value, 0.0, "no water body at the section");
     assert!(stray.surface.iter().all(|s| s[0] < 0.1), "the droplet is not the free surface");
 }
+
+/// Water at rest fills the space its points' volumes claim: `packing` over
+/// the interior cells reads 1. The surface lies mid-cell (9.5 cells deep),
+/// so counting the surface row, or the cells along the walls, would read
+/// below 1; the metric leaves them out.
+#[test]
+fn still_water_packs_its_points_at_their_volume() {
+    let scene = Scene::from_toml_str(
+        r#"
+        name = "packing-at-rest"
+        dimension = 2
+        [mesh]
+        cell = 0.01
+        boxes = [{ min = [0.0, 0.0], max = [0.2, 0.12] }]
+        [time]
+        end = 0.2
+        [[water]]
+        min = [0.0, 0.0]
+        max = [0.2, 0.095]
+        stress = "hydrostatic"
+        [[metrics]]
+        name = "packing"
+        from = 0.0
+        to = 0.2
+        "#,
+    )
+    .unwrap();
+    let (_, r) = run_to_end::<2>(&scene);
+    let m = r.metrics.iter().find(|m| m.name == "packing").unwrap();
+    assert_eq!(m.reference, Some(1.0));
+    assert!((m.value - 1.0).abs() < 1e-3, "packing {}", m.value);
+}

@@ -308,6 +308,7 @@ impl<'a, const D: usize> Measure<'a, D> {
                 let toe = (0..=n).map(|i| lo + (hi - lo) * i as f64 / n as f64).find(|&x| probe.depth(x) > level);
                 (toe.unwrap_or(f64::NAN), None)
             }
+            MetricKind::Packing => (probe::packing(parts, self.bulk(), h, from, to), Some(1.0)),
             MetricKind::MomentumResidual => {
                 let name = spec.section.as_deref().unwrap_or_default();
                 let Some(sec) = self.scene.sections.iter().find(|s| s.name == name) else { return (f64::NAN, None) };

@@ -150,6 +150,51 @@ pub fn surface_profile<const D: usize>(
     top.iter().enumerate().filter(|(_, y)| y.is_finite()).map(|(k, &y)| [lo + (k as f64 + 0.5) * bin, y]).collect()
 }
 
+/// Packing of the water body over `[from, to]`: the points' volume in the
+/// cells whose whole block of 3^D cells holds water (away from walls, solids
+/// and the free surface), over those cells' volume. 1 where the points fill
+/// the space their volumes claim; above 1 where they crowd without their
+/// density rising, below where they spread (NaN with no such cell).
+///
+/// Why: a point's density follows the strain the grid computes, not the
+/// space its neighbours leave it, so a discretisation can lose or gain
+/// volume in space without a pressure to show it. Depths read from point
+/// volumes then differ from the space the water fills (a rounded weir
+/// crest's stream read 1.12, docs/VALIDATION.md).
+pub fn packing<const D: usize>(parts: &Particles<D>, bulk: &[bool], cell: f64, from: f64, to: f64) -> f64 {
+    let key = |x: &Vector<D>| -> [i64; D] { std::array::from_fn(|d| (x[d] / cell).floor() as i64) };
+    let mut cells: std::collections::HashMap<[i64; D], f64> = std::collections::HashMap::new();
+    for i in (0..parts.len()).filter(|&i| bulk[i]) {
+        *cells.entry(key(&parts.x[i])).or_insert(0.0) += parts.volume(i);
+    }
+    let block = 3usize.pow(D as u32);
+    let (mut volume, mut count) = (0.0, 0usize);
+    for (c, v) in &cells {
+        let centre = (c[0] as f64 + 0.5) * cell;
+        if centre < from || centre > to {
+            continue;
+        }
+        let full = (0..block).all(|o| {
+            let mut r = o;
+            let n: [i64; D] = std::array::from_fn(|d| {
+                let step = (r % 3) as i64 - 1;
+                r /= 3;
+                c[d] + step
+            });
+            cells.contains_key(&n)
+        });
+        if full {
+            volume += v;
+            count += 1;
+        }
+    }
+    if count == 0 {
+        f64::NAN
+    } else {
+        volume / (count as f64 * cell.powi(D as i32))
+    }
+}
+
 /// Largest x of the water body's points (`bulk`) within one cell of `bed`.
 pub fn front_x<const D: usize>(parts: &Particles<D>, bulk: &[bool], bed: f64, cell: f64) -> f64 {
     (0..parts.len())
@@ -220,4 +265,53 @@ pub fn total_energy<const D: usize>(parts: &Particles<D>, water: &Water, gravity
             + parts.volume(i) * p * p / (2.0 * water.bulk);
     }
     e
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` × `n` cells of edge `h` with `k` × `k` points each, of volume
+    /// `scale` times their share of the cell.
+    fn lattice(n: usize, k: usize, h: f64, scale: f64) -> Particles<2> {
+        let mut p = Particles::with_capacity(n * n * k * k);
+        let s = h / k as f64;
+        let vol = scale * s * s;
+        for i in 0..n * k {
+            for j in 0..n * k {
+                let x = Vector::<2>::new((i as f64 + 0.5) * s, (j as f64 + 0.5) * s);
+                p.push(x, Vector::<2>::zeros(), 1000.0 * vol, 1000.0);
+            }
+        }
+        p
+    }
+
+    /// The plain count it must equal: cells are interior when their eight
+    /// neighbours hold points; their points' volume over their area.
+    #[test]
+    fn packing_reads_the_points_volume_over_the_interior_cells() {
+        let h = 0.01;
+        for scale in [1.0, 1.12, 0.85] {
+            let p = lattice(6, 3, h, scale);
+            let bulk = vec![true; p.len()];
+            let v = packing(&p, &bulk, h, f64::MIN, f64::MAX);
+            assert!((v - scale).abs() < 1e-12, "scale {scale}: {v}");
+        }
+        // Crowding in the interior only: a second point in one interior cell.
+        let mut p = lattice(6, 2, h, 1.0);
+        p.push(Vector::<2>::new(0.025, 0.025), Vector::<2>::zeros(), 1000.0 * 0.25 * h * h, 1000.0);
+        let bulk = vec![true; p.len()];
+        // 16 interior cells (the 4 × 4 inside of 6 × 6), one holding a fifth point.
+        let expected = (16.0 + 0.25) / 16.0;
+        assert!((packing(&p, &bulk, h, f64::MIN, f64::MAX) - expected).abs() < 1e-12);
+        // Spray (not bulk) does not count, nor do cells outside [from, to].
+        let mut bulk = vec![true; p.len()];
+        *bulk.last_mut().unwrap() = false;
+        assert!((packing(&p, &bulk, h, f64::MIN, f64::MAX) - 1.0).abs() < 1e-12);
+        assert!(packing(&p, &bulk, h, 0.1, 0.2).is_nan());
+        // A single row of cells has no interior.
+        let thin = lattice(1, 2, h, 1.0);
+        let all = vec![true; thin.len()];
+        assert!(packing(&thin, &all, h, f64::MIN, f64::MAX).is_nan());
+    }
 }

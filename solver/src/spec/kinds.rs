@@ -79,6 +79,10 @@ pub enum MetricKind {
     /// rises above `level` (by default halfway between the inflow depth and
     /// the downstream level). Windowed, its slope is the toe's drift speed.
     JumpToe,
+    /// Points' volume over the space they fill, in the cells over `[from,
+    /// to]` whose neighbours all hold water; reference 1 (a volume error of
+    /// the discretisation shows as its departure).
+    Packing,
 }
 
 impl MetricKind {
