@@ -650,3 +650,18 @@ fn still_water_stays_still_around_submerged_corners() {
         assert!(p < 1e-2 && v < 1e-3, "{what}: pressure {p}, speed {v} m/s");
     }
 }
+
+/// Still water against the trapezoid's 1:1.5 banks fills the space its
+/// points claim: `packing` over the whole channel reads 1 (measured
+/// 1.000000). The cells the banks cut hold water on their open part only
+/// and would read below 1; none of them has its whole block of cells in
+/// the water here, and the metric also leaves out every cell whose centre
+/// lies within half a cell diagonal of a solid.
+#[test]
+fn packing_reads_one_against_sloped_banks() {
+    let path = format!("{}/../cases/trapezoid-at-rest.toml", env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(path).unwrap() + "\n[[metrics]]\nname = \"packing\"\nfrom = 0.0\nto = 1.0\n";
+    let scene = Scene::from_toml_str(&text).unwrap().with_overrides(&["time.end=0.05"]).unwrap();
+    let p = metric(&run(&scene), "packing");
+    assert!((p - 1.0).abs() < 1e-3, "packing {p}");
+}

@@ -1,6 +1,7 @@
 //! The quantities a scene asks for, measured on a simulation now: its time
 //! series, its metrics and its section samples.
 
+use crate::core::boundary::solids::nearest;
 use crate::core::mesh::{CellKind, Vector};
 use crate::core::Simulation;
 use crate::run::probe::{self, SectionProbe};
@@ -308,7 +309,16 @@ impl<'a, const D: usize> Measure<'a, D> {
                 let toe = (0..=n).map(|i| lo + (hi - lo) * i as f64 / n as f64).find(|&x| probe.depth(x) > level);
                 (toe.unwrap_or(f64::NAN), None)
             }
-            MetricKind::Packing => (probe::packing(parts, self.bulk(), h, from, to), Some(1.0)),
+            MetricKind::Packing => {
+                // A cell a solid's surface may cut holds water on its open
+                // part only: leave out those whose centre is within half a
+                // cell diagonal of a solid.
+                let shapes = sim.boundaries().solids.shapes();
+                let reach = 0.5 * h * (D as f64).sqrt();
+                let clear =
+                    |x: &Vector<D>| shapes.is_empty() || nearest(shapes, x).is_none_or(|(_, p)| p.distance >= reach);
+                (probe::packing(parts, self.bulk(), h, from, to, clear), Some(1.0))
+            }
             MetricKind::MomentumResidual => {
                 let name = spec.section.as_deref().unwrap_or_default();
                 let Some(sec) = self.scene.sections.iter().find(|s| s.name == name) else { return (f64::NAN, None) };

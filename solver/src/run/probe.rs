@@ -151,8 +151,9 @@ pub fn surface_profile<const D: usize>(
 }
 
 /// Packing of the water body over `[from, to]`: the points' volume in the
-/// cells whose whole block of 3^D cells holds water (away from walls, solids
-/// and the free surface), over those cells' volume. 1 where the points fill
+/// cells whose whole block of 3^D cells holds water (away from walls and
+/// the free surface) and whose centre `clear` accepts (the caller leaves out
+/// cells a solid may cut), over those cells' volume. 1 where the points fill
 /// the space their volumes claim; above 1 where they crowd without their
 /// density rising, below where they spread (NaN with no such cell).
 ///
@@ -161,7 +162,14 @@ pub fn surface_profile<const D: usize>(
 /// volume in space without a pressure to show it. Depths read from point
 /// volumes then differ from the space the water fills (a rounded weir
 /// crest's stream read 1.12, docs/VALIDATION.md).
-pub fn packing<const D: usize>(parts: &Particles<D>, bulk: &[bool], cell: f64, from: f64, to: f64) -> f64 {
+pub fn packing<const D: usize>(
+    parts: &Particles<D>,
+    bulk: &[bool],
+    cell: f64,
+    from: f64,
+    to: f64,
+    clear: impl Fn(&Vector<D>) -> bool,
+) -> f64 {
     let key = |x: &Vector<D>| -> [i64; D] { std::array::from_fn(|d| (x[d] / cell).floor() as i64) };
     let mut cells: std::collections::HashMap<[i64; D], f64> = std::collections::HashMap::new();
     for i in (0..parts.len()).filter(|&i| bulk[i]) {
@@ -171,7 +179,7 @@ pub fn packing<const D: usize>(parts: &Particles<D>, bulk: &[bool], cell: f64, f
     let (mut volume, mut count) = (0.0, 0usize);
     for (c, v) in &cells {
         let centre = (c[0] as f64 + 0.5) * cell;
-        if centre < from || centre > to {
+        if centre < from || centre > to || !clear(&Vector::<D>::from_fn(|d, _| (c[d] as f64 + 0.5) * cell)) {
             continue;
         }
         let full = (0..block).all(|o| {
@@ -294,7 +302,7 @@ mod tests {
         for scale in [1.0, 1.12, 0.85] {
             let p = lattice(6, 3, h, scale);
             let bulk = vec![true; p.len()];
-            let v = packing(&p, &bulk, h, f64::MIN, f64::MAX);
+            let v = packing(&p, &bulk, h, f64::MIN, f64::MAX, |_| true);
             assert!((v - scale).abs() < 1e-12, "scale {scale}: {v}");
         }
         // Crowding in the interior only: a second point in one interior cell.
@@ -303,15 +311,19 @@ mod tests {
         let bulk = vec![true; p.len()];
         // 16 interior cells (the 4 × 4 inside of 6 × 6), one holding a fifth point.
         let expected = (16.0 + 0.25) / 16.0;
-        assert!((packing(&p, &bulk, h, f64::MIN, f64::MAX) - expected).abs() < 1e-12);
+        assert!((packing(&p, &bulk, h, f64::MIN, f64::MAX, |_| true) - expected).abs() < 1e-12);
         // Spray (not bulk) does not count, nor do cells outside [from, to].
         let mut bulk = vec![true; p.len()];
         *bulk.last_mut().unwrap() = false;
-        assert!((packing(&p, &bulk, h, f64::MIN, f64::MAX) - 1.0).abs() < 1e-12);
-        assert!(packing(&p, &bulk, h, 0.1, 0.2).is_nan());
+        assert!((packing(&p, &bulk, h, f64::MIN, f64::MAX, |_| true) - 1.0).abs() < 1e-12);
+        assert!(packing(&p, &bulk, h, 0.1, 0.2, |_| true).is_nan());
+        // A cell its caller leaves out (the crowded one) does not count.
+        let crowded = |x: &Vector<2>| (x[0] - 0.025).abs() > 1e-9 || (x[1] - 0.025).abs() > 1e-9;
+        let all = vec![true; p.len()];
+        assert!((packing(&p, &all, h, f64::MIN, f64::MAX, crowded) - 1.0).abs() < 1e-12);
         // A single row of cells has no interior.
         let thin = lattice(1, 2, h, 1.0);
         let all = vec![true; thin.len()];
-        assert!(packing(&thin, &all, h, f64::MIN, f64::MAX).is_nan());
+        assert!(packing(&thin, &all, h, f64::MIN, f64::MAX, |_| true).is_nan());
     }
 }
