@@ -315,8 +315,7 @@ impl<'a, const D: usize> Measure<'a, D> {
                 // cell diagonal of a solid.
                 let shapes = sim.boundaries().solids.shapes();
                 let reach = 0.5 * h * (D as f64).sqrt();
-                let clear =
-                    |x: &Vector<D>| shapes.is_empty() || nearest(shapes, x).is_none_or(|(_, p)| p.distance >= reach);
+                let clear = |x: &Vector<D>| nearest(shapes, x).is_none_or(|(_, p)| p.distance >= reach);
                 (probe::packing(parts, self.bulk(), h, from, to, clear), Some(1.0))
             }
             MetricKind::MomentumResidual => {

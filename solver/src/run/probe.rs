@@ -178,8 +178,8 @@ pub fn packing<const D: usize>(
     let block = 3usize.pow(D as u32);
     let (mut volume, mut count) = (0.0, 0usize);
     for (c, v) in &cells {
-        let centre = (c[0] as f64 + 0.5) * cell;
-        if centre < from || centre > to || !clear(&Vector::<D>::from_fn(|d, _| (c[d] as f64 + 0.5) * cell)) {
+        let centre = Vector::<D>::from_fn(|d, _| (c[d] as f64 + 0.5) * cell);
+        if centre[0] < from || centre[0] > to || !clear(&centre) {
             continue;
         }
         let full = (0..block).all(|o| {
