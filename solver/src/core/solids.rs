@@ -443,12 +443,12 @@ impl Surface {
     }
 
     /// The triangles within the support of a grid node at `x` (the cube of
-    /// half-width `h` around it) and the directions of the convex edges
-    /// that cross it (edges shared by two of them with different planes),
-    /// where the surface is convex there (every triangle behind every
-    /// other's plane). `None` for a concave surface there or fewer than two
-    /// triangles.
-    fn support_edges(&self, x: [f64; 3], h: f64) -> Option<(Vec<u32>, Vec<V3>)> {
+    /// half-width `h` around it), where the surface is convex there (every
+    /// triangle behind every other's plane) and a convex edge crosses the
+    /// support (an edge shared by two of them with different planes that
+    /// passes through the cube). `None` elsewhere: a concave surface, fewer
+    /// than two triangles, or no convex edge through the cube.
+    fn support_triangles(&self, x: [f64; 3], h: f64) -> Option<Vec<u32>> {
         let lim = h * (1.0 - 1e-9);
         let (lo, hi) = (V3::new(x[0] - lim, x[1] - lim, x[2] - lim), V3::new(x[0] + lim, x[1] + lim, x[2] + lim));
         let (vertices, indices) = (self.mesh.vertices(), self.mesh.indices());
@@ -484,21 +484,16 @@ impl Surface {
             }
             t0 < t1
         };
-        let mut edges = Vec::new();
-        for &a in &near {
-            for &b in near.iter().filter(|&&b| b > a) {
+        let crossed = near.iter().any(|&a| {
+            near.iter().filter(|&&b| b > a).any(|&b| {
                 let shared: Vec<u32> =
                     indices[a as usize].iter().copied().filter(|v| indices[b as usize].contains(v)).collect();
-                if shared.len() != 2 || normal(a).dot(normal(b)) >= 1.0 - 1e-9 {
-                    continue;
-                }
-                let (p, q) = (vertices[shared[0] as usize], vertices[shared[1] as usize]);
-                if through(p, q) {
-                    edges.push((q - p).normalize());
-                }
-            }
-        }
-        Some((near, edges))
+                shared.len() == 2
+                    && normal(a).dot(normal(b)) < 1.0 - 1e-9
+                    && through(vertices[shared[0] as usize], vertices[shared[1] as usize])
+            })
+        });
+        crossed.then_some(near)
     }
 
     /// For a grid node at `x` whose support convex edges of the surface
@@ -510,10 +505,7 @@ impl Surface {
     /// middle of a block's top, with a side edge in its support) does not.
     /// Inside, every plane in the support. `None` elsewhere.
     fn support_cone(&self, x: [f64; 3], h: f64) -> Option<Vec<[f64; 3]>> {
-        let (near, edges) = self.support_edges(x, h)?;
-        if edges.is_empty() {
-            return None;
-        }
+        let near = self.support_triangles(x, h)?;
         let (vertices, indices) = (self.mesh.vertices(), self.mesh.indices());
         let xv = V3::new(x[0], x[1], x[2]);
         let scale = 1e-9 * (1.0 + xv.length());
@@ -532,30 +524,16 @@ impl Surface {
         (planes.len() >= 2).then(|| planes.iter().map(|(n, _)| [-n.x, -n.y, -n.z]).collect())
     }
 
-    /// At a convex vertex (three planes or more meeting at `x`, to
+    /// At a convex edge or vertex (two planes or more meeting at `x`, to
     /// round-off): their normals into the solid.
-    fn vertex_faces(&self, x: [f64; 3]) -> Option<Vec<[f64; 3]>> {
+    fn convex_faces(&self, x: [f64; 3]) -> Option<Vec<[f64; 3]>> {
         let x = V3::new(x[0], x[1], x[2]);
         let (proj, (tri, _)) = self.mesh.project_local_point_and_get_location(x, false);
         if (x - proj.point).length() > 1e-12 * (1.0 + x.length()) {
             return None;
         }
         let planes = self.convex_edge_normals(tri, proj.point)?;
-        (planes.len() > 2).then(|| planes.iter().map(|n| [-n.x, -n.y, -n.z]).collect())
-    }
-
-    /// At a convex edge (two planes meeting at `x`, to round-off): their
-    /// normals into the solid.
-    fn edge_faces(&self, x: [f64; 3]) -> Option<[[f64; 3]; 2]> {
-        let x = V3::new(x[0], x[1], x[2]);
-        let (proj, (tri, _)) = self.mesh.project_local_point_and_get_location(x, false);
-        if (x - proj.point).length() > 1e-12 * (1.0 + x.length()) {
-            return None;
-        }
-        match self.convex_edge_normals(tri, proj.point)?.as_slice() {
-            [a, b] => Some([[-a.x, -a.y, -a.z], [-b.x, -b.y, -b.z]]),
-            _ => None,
-        }
+        Some(planes.iter().map(|n| [-n.x, -n.y, -n.z]).collect())
     }
 }
 
@@ -604,38 +582,31 @@ impl Shape {
         }
     }
 
-    /// At a convex vertex of a polygon (`x` on it, to round-off): the
-    /// normals into the solid of the two faces that meet there, whose
-    /// intersection of half-spaces is the solid next to the vertex; on a
-    /// triangle surface, the two faces of a convex edge. `None` elsewhere
-    /// (and where three faces or more meet).
-    pub fn corner_faces<const D: usize>(&self, x: &Vector<D>) -> Option<[Vector<D>; 2]> {
+    /// At a convex corner of the solid (`x` on it, to round-off): the
+    /// normals into the solid of the faces that meet there, whose
+    /// intersection of half-spaces is the solid next to it. Two at a
+    /// polygon's vertex (and along its edge in 3D) and at a triangle
+    /// surface's convex edge; three or more at a triangle surface's vertex
+    /// (a ball's facets around one of its vertices, a block's corner).
+    /// `None` elsewhere.
+    pub fn convex_faces<const D: usize>(&self, x: &Vector<D>) -> Option<Vec<Vector<D>>> {
         match self {
             Shape::Polygon(p) => {
                 let faces = p.vertex_faces(x[0], x[1])?;
-                Some(faces.map(|f| Vector::<D>::from_fn(|i, _| if i < 2 { f[i] } else { 0.0 })))
+                Some(faces.iter().map(|f| Vector::<D>::from_fn(|i, _| if i < 2 { f[i] } else { 0.0 })).collect())
             }
             Shape::Surface(s) if D == 3 => {
-                let faces = s.edge_faces([x[0], x[1], x[2]])?;
-                Some(faces.map(|f| Vector::<D>::from_fn(|i, _| f[i])))
+                let faces = s.convex_faces([x[0], x[1], x[2]])?;
+                Some(faces.iter().map(|f| Vector::<D>::from_fn(|i, _| f[i])).collect())
             }
             Shape::Surface(_) => None,
         }
     }
 
-    /// At a convex vertex of a triangle surface where three planes or more
-    /// meet (`x` on it, to round-off): their normals into the solid, whose
-    /// half-spaces meet in the solid next to the vertex (a ball's facets
-    /// around one of its vertices, a block's corner). `None` elsewhere and
-    /// for a polygon, which has no vertices in 3D.
-    pub fn vertex_faces<const D: usize>(&self, x: &Vector<D>) -> Option<Vec<Vector<D>>> {
-        match self {
-            Shape::Surface(s) if D == 3 => {
-                let faces = s.vertex_faces([x[0], x[1], x[2]])?;
-                Some(faces.iter().map(|f| Vector::<D>::from_fn(|i, _| f[i])).collect())
-            }
-            _ => None,
-        }
+    /// [`Shape::convex_faces`] where exactly two faces meet: a polygon's
+    /// vertex, a triangle surface's convex edge.
+    pub fn corner_faces<const D: usize>(&self, x: &Vector<D>) -> Option<[Vector<D>; 2]> {
+        self.convex_faces(x)?.try_into().ok()
     }
 
     /// For a grid node at `x` whose support (the cells around it, edge `h`)

@@ -145,6 +145,16 @@ fn open_support<const D: usize>(geo: &Geometry<D>) -> (Vec<f64>, Vec<Vector<D>>)
     (support, pressed)
 }
 
+/// Appends a node's faces (normals into the solid) to `all`, the faces of
+/// every vertex and spread node: their mean normal, which stands for the
+/// node's normal, and the node's range in `all` (first, count).
+fn keep_faces<const D: usize>(all: &mut Vec<Vector<D>>, faces: Vec<Vector<D>>) -> (Vector<D>, Option<[u32; 2]>) {
+    let normal = faces.iter().sum::<Vector<D>>().normalize();
+    let range = [all.len() as u32, faces.len() as u32];
+    all.extend(faces);
+    (normal, Some(range))
+}
+
 /// The nearest of several solids to `x` (the one it is deepest in, if any):
 /// the solid's index and the projection.
 pub fn nearest<const D: usize>(shapes: &[Shape], x: &Vector<D>) -> Option<(usize, Projection<D>)> {
@@ -388,15 +398,13 @@ impl<const D: usize> SolidWalls<D> {
                 if contact == Contact::Bilateral {
                     continue;
                 }
-                if let Some([a, b]) = shapes[solid].corner_faces(&x) {
+                let Some(faces) = shapes[solid].convex_faces(&x) else { continue };
+                if let [a, b] = faces[..] {
                     normal = a;
                     Some(b)
                 } else {
                     // Three faces or more: a vertex.
-                    let Some(faces) = shapes[solid].vertex_faces(&x) else { continue };
-                    normal = faces.iter().sum::<Vector<D>>().normalize();
-                    vertex = Some([vertex_faces.len() as u32, faces.len() as u32]);
-                    vertex_faces.extend(faces);
+                    (normal, vertex) = keep_faces(&mut vertex_faces, faces);
                     None
                 }
             } else if contact == Contact::Separable && of_cut[n] {
@@ -407,10 +415,8 @@ impl<const D: usize> SolidWalls<D> {
                     normal = a;
                 } else if let Some(faces) = shapes[solid].support_cone(&x, h) {
                     // A triangle surface's edges: the planes that press it.
-                    normal = faces.iter().sum::<Vector<D>>().normalize();
+                    (normal, vertex) = keep_faces(&mut vertex_faces, faces);
                     spread = true;
-                    vertex = Some([vertex_faces.len() as u32, faces.len() as u32]);
-                    vertex_faces.extend(faces);
                 }
                 faces.map(|[_, b]| b)
             } else {
