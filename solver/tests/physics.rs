@@ -77,6 +77,16 @@ fn hydrostatic_column_at_rest_2d() {
     assert!(err < 0.01, "interior pressure off by {:.3} %", err * 100.0);
     assert!(vmax < 1e-3, "speed {vmax}");
     assert_mass_conserved(&report);
+    // Force-pressure smoothing blends piezometric pressures, uniform at rest: it keeps the column still.
+    let (sim, report) = run_to_end::<2>(&scene.with_overrides(&["integration.force_smoothing=0.5"]).unwrap());
+    let (err, vmax) = interior_pressure_error(&sim, 0.1, true);
+    println!(
+        "2D, force smoothing 0.5: worst interior element pressure error {:.3} %, max speed {vmax:.2e}",
+        err * 100.0
+    );
+    assert!(err < 0.01, "interior pressure off by {:.3} %", err * 100.0);
+    assert!(vmax < 1e-3, "speed {vmax}");
+    assert_mass_conserved(&report);
     // Without pressure smoothing each point keeps the linear profile.
     let (sim, report) = run_to_end::<2>(&scene.with_overrides(&["integration.pressure_smoothing=false"]).unwrap());
     let (err, vmax) = interior_pressure_error(&sim, 0.1, false);

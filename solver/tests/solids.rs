@@ -283,8 +283,12 @@ fn trapezoid_at_rest_in<const D: usize>(overrides: &[&str]) -> (f64, f64, f64) {
 /// 2.5e-3 m/s (docs/VALIDATION.md, "Trapezoid at rest").
 #[test]
 fn trapezoid_at_rest_holds_still_in_2d() {
-    let scenes =
-        [("shipped banks", &[][..]), ("banks moved by 3.7 mm", &MOVED_BANKS[..]), ("1:1.25 banks", &STEEP_BANKS)];
+    let scenes = [
+        ("shipped banks", &[][..]),
+        ("banks moved by 3.7 mm", &MOVED_BANKS[..]),
+        ("1:1.25 banks", &STEEP_BANKS),
+        ("shipped banks, force smoothing 0.5", &["integration.force_smoothing=0.5"]),
+    ];
     for (name, overrides) in scenes {
         let (vmax, inside, banks) = trapezoid_at_rest_in::<2>(overrides);
         println!(

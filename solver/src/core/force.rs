@@ -135,6 +135,7 @@ pub fn internal_force<const D: usize>(
     elems: &Elements,
     velocity: &[Vector<D>],
     acc: &mut [Accum<D>],
+    pressure: Option<&[f64]>,
 ) {
     let active = elems.active.range();
     let (lo, n) = (active.start, active.len());
@@ -143,6 +144,7 @@ pub fn internal_force<const D: usize>(
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.mass.len() >= ne && elems.filled.len() >= ne);
     assert!(active.end <= ne);
+    assert!(pressure.is_none_or(|p| p.len() >= ne));
     let c = ForceConstants::new(mesh, rule);
     acc.par_iter_mut().enumerate().for_each(|(t, a)| {
         a.force[a.force_nodes.range()].fill(Vector::<D>::zeros());
@@ -153,10 +155,12 @@ pub fn internal_force<const D: usize>(
         // of `mesh` (asserted above); `velocity` and `a.force` cover its
         // nodes, and the element sums its slots (asserted above).
         unsafe {
-            if water.mu > 0.0 {
-                force_block::<D, true>(mesh, water, &c, elems, block.clone(), velocity, &mut a.force);
-            } else {
-                force_block::<D, false>(mesh, water, &c, elems, block.clone(), velocity, &mut a.force);
+            let (b, f) = (block.clone(), &mut a.force);
+            match (water.mu > 0.0, pressure) {
+                (true, None) => force_block::<D, true, false>(mesh, water, &c, elems, b, velocity, f, &[]),
+                (false, None) => force_block::<D, false, false>(mesh, water, &c, elems, b, velocity, f, &[]),
+                (true, Some(p)) => force_block::<D, true, true>(mesh, water, &c, elems, b, velocity, f, p),
+                (false, Some(p)) => force_block::<D, false, true>(mesh, water, &c, elems, b, velocity, f, p),
             }
         }
         a.force_nodes = Span::nodes_of(occupied(&elems.volume, block), mesh);
@@ -254,13 +258,16 @@ impl ForceConstants {
 }
 
 /// Scatters the nodal forces of the elements of `block` into `force`, with
-/// (`VISCOUS`) or without the viscous stress.
+/// (`VISCOUS`) or without the viscous stress; with `SMOOTHED`, a filled
+/// element's pressure is `pressure[e]` ([`crate::core::force_pressure`]).
 ///
 /// # Safety
 /// `block` holds element slots of `mesh` that the element sums cover, and
-/// `velocity` and `force` cover the mesh's nodes.
+/// `velocity` and `force` cover the mesh's nodes; with `SMOOTHED`,
+/// `pressure` covers the element slots.
 #[inline(always)]
-unsafe fn force_block<const D: usize, const VISCOUS: bool>(
+#[allow(clippy::too_many_arguments)]
+unsafe fn force_block<const D: usize, const VISCOUS: bool, const SMOOTHED: bool>(
     mesh: &GridMesh<D>,
     water: &Water,
     c: &ForceConstants,
@@ -268,6 +275,7 @@ unsafe fn force_block<const D: usize, const VISCOUS: bool>(
     block: std::ops::Range<usize>,
     velocity: &[Vector<D>],
     force: &mut [Vector<D>],
+    pressure: &[f64],
 ) {
     let ns = simplices_per_cell(D);
     // A copy in registers: the loop reads its constants every element.
@@ -284,7 +292,12 @@ unsafe fn force_block<const D: usize, const VISCOUS: bool>(
         let w = if c.mixed && filled { c.element_volume } else { vol };
         // The volume-averaged point pressure Σ V p / Σ V: with a linear equation
         // of state, the pressure of the mean density Σ m / Σ V.
-        let p = water.pressure(mass / vol);
+        let p = if SMOOTHED && filled {
+            // SAFETY: `e` is an element slot, which `pressure` covers (the contract).
+            unsafe { *pressure.get_unchecked(e) }
+        } else {
+            water.pressure(mass / vol)
+        };
         // Inlined: one copy of the element's force per simplex type.
         let f = mesh.with_simplex_perm(
             e % ns,
@@ -394,7 +407,7 @@ mod tests {
         let rule = IntegrationRule { mixed: true, filled_volume: 0.9 * ve, element_volume: ve };
         let vel: Vec<Vector<D>> = (0..nn).map(|_| Vector::<D>::from_fn(|_, _| noise(&mut seed))).collect();
         let mut acc = [Accum::new(nn, n), Accum::new(nn, n)];
-        internal_force(&mesh, &water, &rule, &elems, &vel, &mut acc);
+        internal_force(&mesh, &water, &rule, &elems, &vel, &mut acc, None);
         let f: Vec<Vector<D>> = (0..nn).map(|i| acc[0].force[i] + acc[1].force[i]).collect();
         let mut want = vec![Vector::<D>::zeros(); nn];
         for e in (0..n).filter(|&e| elems.volume[e] > 0.0) {
@@ -445,7 +458,7 @@ mod tests {
         let rule = IntegrationRule { mixed: true, filled_volume: 0.9 * ve, element_volume: ve };
         let vel = vec![Vector::<2>::zeros(); mesh.node_count()];
         let mut acc = [Accum::new(mesh.node_count(), n)];
-        internal_force(&mesh, &water, &rule, &elems, &vel, &mut acc);
+        internal_force(&mesh, &water, &rule, &elems, &vel, &mut acc, None);
         let f = &acc[0].force;
         let interior = mesh.node_index([1, 1]);
         assert!(f[interior].norm() < 1e-9);

@@ -6,6 +6,7 @@
 //! | [`simulation`] | the state and [`Simulation::step_by`], the list of stages |
 //! | [`mapping`] | points → nodes and element sums |
 //! | [`force`] | element classification and the internal force (mixed integration) |
+//! | [`force_pressure`] | optional smoothing of the pressure the force uses |
 //! | [`nodes`] | nodal velocity and acceleration with the wall and inflow conditions |
 //! | [`remap`] | the updated momentum from the points' consistent mass matrix |
 //! | [`strain`] | strain increments, their smoothing, element densities |
@@ -30,6 +31,7 @@ pub mod boundary;
 pub mod clip;
 pub mod fields;
 pub mod force;
+pub mod force_pressure;
 pub mod geometry;
 pub mod locations;
 pub mod mapping;

@@ -10,6 +10,7 @@ use crate::core::fields::{Accum, Elements, Grid};
 use crate::core::force::{
     classify, classify_cut, cut_element_correction, internal_force, nearly_empty, Fills, IntegrationRule,
 };
+use crate::core::force_pressure::{smooth_force_pressures, ForcePressure};
 use crate::core::geometry::Geometry;
 use crate::core::locations::Locations;
 use crate::core::mapping::{map_new_points, map_to_grid, reduce_mapping};
@@ -46,6 +47,9 @@ pub struct Options {
     pub sort_interval: usize,
     /// Point shifting coefficient `A` ([`crate::core::shifting`]); 0 switches it off.
     pub shifting: f64,
+    /// Weight γ < 1 of the neighbours' pressure in the force of filled
+    /// elements ([`crate::core::force_pressure`]), or none.
+    pub force_smoothing: Option<f64>,
 }
 
 /// Everything a simulation starts from: built from a scene by
@@ -122,6 +126,8 @@ pub struct Simulation<const D: usize> {
     flags: Vec<u8>,
     /// Indices of the points an outflow removes this step.
     removed: Vec<u32>,
+    /// The smoothed pressures of the force, under force-pressure smoothing.
+    force_pressure: ForcePressure,
     pub(crate) time: f64,
     pub(crate) steps: u64,
     pub(crate) dt: f64,
@@ -178,6 +184,7 @@ impl<const D: usize> Simulation<D> {
             sort: SortScratch::default(),
             flags: Vec::new(),
             removed: Vec::new(),
+            force_pressure: ForcePressure::default(),
             time: 0.0,
             steps: 0,
             dt: 0.0,
@@ -359,7 +366,12 @@ impl<const D: usize> Simulation<D> {
     #[inline(never)]
     fn internal_force(&mut self) {
         let (mesh, velocity) = (&self.geo.mesh, &self.grid.velocity);
-        internal_force(mesh, &self.water, &self.rule, &self.elems, velocity, &mut self.acc);
+        let pressure = self.options.force_smoothing.map(|gamma| {
+            let (open, fp) = (&self.bounds.solids.open_share, &mut self.force_pressure);
+            smooth_force_pressures(mesh, &self.water, &self.gravity, open, &self.elems, gamma, fp);
+            fp.pressure.as_slice()
+        });
+        internal_force(mesh, &self.water, &self.rule, &self.elems, velocity, &mut self.acc, pressure);
         let cut = &self.bounds.solids.cut_elements;
         if !cut.is_empty() {
             cut_element_correction(mesh, &self.water, &self.rule, &self.elems, velocity, cut, &mut self.acc[0]);

@@ -486,6 +486,7 @@ pub fn setup<const D: usize>(scene: &Scene) -> Result<Setup<D>, SolverError> {
         detached_fill: scene.material.detached_fill,
         sort_interval: i.sort_interval,
         shifting: scene.shifting(),
+        force_smoothing: (i.force_smoothing > 0.0).then_some(i.force_smoothing),
     };
     let band = &scene.stability.density_band;
     let limits = Limits { max_mach: scene.stability.max_mach, density_band: [band[0], band[1]] };

@@ -248,6 +248,11 @@ pub struct IntegrationSpec {
     /// Give each point of a filled element the element's mean pressure.
     #[serde(default = "yes")]
     pub pressure_smoothing: bool,
+    /// Weight γ (0 ≤ γ < 1; 0 is off) with which the pressure of a filled
+    /// element's force is blended towards its neighbours' piezometric
+    /// pressure (docs/METHOD.md, "Force-pressure smoothing").
+    #[serde(default)]
+    pub force_smoothing: f64,
     /// Reorder points by cell every this many steps (0 = never); memory locality only.
     #[serde(default = "default_sort_interval")]
     pub sort_interval: usize,
@@ -605,6 +610,7 @@ impl Default for IntegrationSpec {
             strain_smoothing: true,
             smoothing_weight: default_smoothing_weight(),
             pressure_smoothing: true,
+            force_smoothing: 0.0,
             sort_interval: default_sort_interval(),
         }
     }
@@ -756,6 +762,9 @@ mod tests {
             ("particles.per_element=0", "particles.per_element"),
             ("particles.shifting=-0.1", "particles.shifting"),
             ("particles.shifting=2", "particles.shifting"),
+            ("integration.force_smoothing=1", "integration.force_smoothing"),
+            ("integration.force_smoothing=-0.5", "integration.force_smoothing"),
+            ("integration.force_smoothing=nan", "integration.force_smoothing"),
             ("material.bulk_modulus=nan", "material.bulk_modulus"),
             ("time.end=0", "time.end"),
             ("dimension=4", "dimension"),

@@ -105,6 +105,10 @@ impl Scene {
         }
         finite("integration.fill_threshold", self.integration.fill_threshold, 0.0, 1.0, "0 to 1")?;
         finite("integration.smoothing_weight", self.integration.smoothing_weight, 0.0, 1.0, "0 to 1")?;
+        let fs = self.integration.force_smoothing;
+        if !(fs.is_finite() && (0.0..1.0).contains(&fs)) {
+            return Err(invalid("integration.force_smoothing", fs, "0 ≤ weight < 1 (0: off)"));
+        }
         let t = &self.time;
         positive("time.end", t.end, 0.0, 1e6, "0 < end ≤ 1e6 (s)")?;
         if let Some(st) = &t.steady {
