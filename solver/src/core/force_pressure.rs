@@ -34,8 +34,9 @@ pub struct ForcePressure {
     pub pressure: Vec<f64>,
     /// Per node, `[Σ φ, count]` over the filled elements around it.
     sums: Vec<[f64; 2]>,
-    /// Per simplex type, its centroid relative to its cell's lower corner.
-    centroids: Vec<Vec<f64>>,
+    /// Per element slot, the piezometric shift `−ρ0 g·x` at its centroid
+    /// (the grid does not move: computed once).
+    shift: Vec<f64>,
 }
 
 /// Whether element `e`'s pressure takes part in the smoothing: filled,
@@ -63,21 +64,14 @@ pub fn smooth_force_pressures<const D: usize>(
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     out.pressure.resize(ne, 0.0);
     out.sums.resize(nn, [0.0; 2]);
-    if out.centroids.is_empty() {
-        out.centroids = (0..ns)
-            .map(|s| {
-                let v = mesh.local_vertices(s);
-                (0..D).map(|d| mesh.h * v[..=D].iter().map(|x| x[d]).sum::<f64>() / (D as f64 + 1.0)).collect()
-            })
+    if out.shift.len() != ne {
+        let centroids: Vec<Vector<D>> = (0..ns)
+            .map(|s| mesh.local_vertices(s)[..=D].iter().sum::<Vector<D>>() * (mesh.h / (D as f64 + 1.0)))
             .collect();
+        out.shift = (0..ne).map(|e| -water.rho0 * gravity.dot(&(mesh.cell_min(e / ns) + centroids[e % ns]))).collect();
     }
     let r = elems.active.range();
-    // The piezometric shift `−ρ0 g·x` at element `e`'s centroid.
-    let shift = |e: usize| {
-        let (c, s) = (e / ns, e % ns);
-        let x0 = mesh.cell_min(c);
-        -water.rho0 * (0..D).map(|d| gravity[d] * (x0[d] + out.centroids[s][d])).sum::<f64>()
-    };
+    let shift = &out.shift;
     let (nodes_lo, nodes_hi) = if r.is_empty() { (0, 0) } else { mesh.node_range_of_elements(r.start, r.end - 1) };
     out.sums[nodes_lo..nodes_hi.min(nn)].fill([0.0; 2]);
     for e in r.clone() {
@@ -86,7 +80,7 @@ pub fn smooth_force_pressures<const D: usize>(
         }
         out.pressure[e] = water.pressure(elems.mass[e] / elems.volume[e]);
         if smoothed(elems, open, e) {
-            let phi = out.pressure[e] + shift(e);
+            let phi = out.pressure[e] + shift[e];
             for &n in &mesh.element_nodes(e)[..=D] {
                 out.sums[n][0] += phi;
                 out.sums[n][1] += 1.0;
@@ -99,7 +93,7 @@ pub fn smooth_force_pressures<const D: usize>(
         }
         let nodes = mesh.element_nodes(e);
         let mean = nodes[..=D].iter().map(|&n| out.sums[n][0] / out.sums[n][1]).sum::<f64>() / (D as f64 + 1.0);
-        let s = shift(e);
+        let s = shift[e];
         let own = out.pressure[e] + s;
         out.pressure[e] = (1.0 - gamma) * own + gamma * mean - s;
     }
