@@ -21,7 +21,7 @@
 //! force, so the weight stays below 1 (the strain smoothing's β = 1 shows
 //! the same, docs/METHOD.md "One step").
 
-use crate::core::fields::Elements;
+use crate::core::fields::{Elements, Span};
 use crate::core::mesh::{simplices_per_cell, GridMesh, Vector};
 use crate::core::water::Water;
 
@@ -72,8 +72,8 @@ pub fn smooth_force_pressures<const D: usize>(
     }
     let r = elems.active.range();
     let shift = &out.shift;
-    let (nodes_lo, nodes_hi) = if r.is_empty() { (0, 0) } else { mesh.node_range_of_elements(r.start, r.end - 1) };
-    out.sums[nodes_lo..nodes_hi.min(nn)].fill([0.0; 2]);
+    // Only the nodes of active elements are read: clear them.
+    out.sums[Span::nodes_of(elems.active, mesh).range()].fill([0.0; 2]);
     for e in r.clone() {
         if elems.volume[e] <= 0.0 {
             continue;
@@ -102,7 +102,6 @@ pub fn smooth_force_pressures<const D: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::fields::Span;
     use crate::core::mesh::CellKind;
 
     /// A `cells`² grid of cell 0.1 m whose every element is filled, with the
@@ -173,6 +172,22 @@ mod tests {
             let spread: f64 = (0..mesh.element_slots()).filter(|&e| e != spike).map(|e| fp.pressure[e]).sum();
             assert!((spread > 0.0) == (gamma > 0.0), "γ {gamma}: the neighbours took {spread}");
         }
+    }
+
+    /// Each call starts afresh: the buffers kept from a step with other
+    /// pressures give the same result as new ones, at every element.
+    #[test]
+    fn a_step_keeps_nothing_of_the_last() {
+        let water = Water::new(1000.0, 2e6, 0.0, 0.0);
+        let g = Vector::<2>::new(0.0, -9.81);
+        let (mesh, before) = filled_grid(4, |_, e| 1000.0 + 0.01 * (e % 7) as f64);
+        let (_, now) = filled_grid(4, |_, e| 1000.5 + 0.02 * (e % 5) as f64);
+        let mut kept = ForcePressure::default();
+        smooth_force_pressures(&mesh, &water, &g, &[], &before, 0.5, &mut kept);
+        smooth_force_pressures(&mesh, &water, &g, &[], &now, 0.5, &mut kept);
+        let mut fresh = ForcePressure::default();
+        smooth_force_pressures(&mesh, &water, &g, &[], &now, 0.5, &mut fresh);
+        assert_eq!(kept.pressure, fresh.pressure);
     }
 
     /// Elements a solid cuts keep their own pressure and feed no mean.
