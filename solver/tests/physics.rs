@@ -71,32 +71,26 @@ fn interior_pressure_error<const D: usize>(sim: &Simulation<D>, h: f64, per_elem
 #[test]
 fn hydrostatic_column_at_rest_2d() {
     let scene = column(2, 0.01, "hydrostatic", 0.2);
-    let (sim, report) = run_to_end::<2>(&scene);
-    let (err, vmax) = interior_pressure_error(&sim, 0.1, true);
-    println!("2D: worst interior element pressure error {:.3} %, max speed {vmax:.2e} m/s", err * 100.0);
-    assert!(err < 0.01, "interior pressure off by {:.3} %", err * 100.0);
-    assert!(vmax < 1e-3, "speed {vmax}");
-    assert_mass_conserved(&report);
     // Force-pressure smoothing blends piezometric pressures, uniform at rest: it keeps the column still.
-    let (sim, report) = run_to_end::<2>(&scene.with_overrides(&["integration.force_smoothing=0.5"]).unwrap());
-    let (err, vmax) = interior_pressure_error(&sim, 0.1, true);
-    println!(
-        "2D, force smoothing 0.5: worst interior element pressure error {:.3} %, max speed {vmax:.2e}",
-        err * 100.0
-    );
-    assert!(err < 0.01, "interior pressure off by {:.3} %", err * 100.0);
-    assert!(vmax < 1e-3, "speed {vmax}");
-    assert_mass_conserved(&report);
-    // Without pressure smoothing each point keeps the linear profile.
-    let (sim, report) = run_to_end::<2>(&scene.with_overrides(&["integration.pressure_smoothing=false"]).unwrap());
-    let (err, vmax) = interior_pressure_error(&sim, 0.1, false);
-    println!(
-        "2D, no pressure smoothing: worst interior point pressure error {:.3} %, max speed {vmax:.2e}",
-        err * 100.0
-    );
-    assert!(err < 0.01, "interior pressure off by {:.3} %", err * 100.0);
-    assert!(vmax < 1e-3, "speed {vmax}");
-    assert_mass_conserved(&report);
+    // Without pressure smoothing each point keeps the linear profile (checked per point).
+    let variants = [
+        ("2D", None, true),
+        ("2D, force smoothing 0.5", Some("integration.force_smoothing=0.5"), true),
+        ("2D, no pressure smoothing", Some("integration.pressure_smoothing=false"), false),
+    ];
+    for (label, set, per_element) in variants {
+        let scene = match set {
+            Some(set) => scene.with_overrides(&[set]).unwrap(),
+            None => scene.clone(),
+        };
+        let (sim, report) = run_to_end::<2>(&scene);
+        let (err, vmax) = interior_pressure_error(&sim, 0.1, per_element);
+        let of = if per_element { "element" } else { "point" };
+        println!("{label}: worst interior {of} pressure error {:.3} %, max speed {vmax:.2e} m/s", err * 100.0);
+        assert!(err < 0.01, "{label}: interior pressure off by {:.3} %", err * 100.0);
+        assert!(vmax < 1e-3, "{label}: speed {vmax}");
+        assert_mass_conserved(&report);
+    }
 }
 
 #[test]

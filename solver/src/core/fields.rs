@@ -24,6 +24,13 @@ pub struct Span {
     pub hi: usize,
 }
 
+impl Default for Span {
+    /// Nothing written ([`Span::EMPTY`]).
+    fn default() -> Self {
+        Span::EMPTY
+    }
+}
+
 impl Span {
     /// Nothing written.
     pub const EMPTY: Span = Span { lo: usize::MAX, hi: 0 };

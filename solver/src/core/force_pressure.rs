@@ -21,19 +21,22 @@
 //! force, so the weight stays below 1 (the strain smoothing's β = 1 shows
 //! the same, docs/METHOD.md "One step").
 
-use crate::core::fields::{Elements, Span};
+use rayon::prelude::*;
+
+use crate::core::fields::{Elements, Span, PAR_MIN};
 use crate::core::mesh::{simplices_per_cell, GridMesh, Vector};
+use crate::core::node_means::NodeMeans;
 use crate::core::water::Water;
 
-/// The smoothed pressures and the buffers that compute them; sized once,
-/// nothing allocated per step.
+/// The smoothed pressures and the buffers that compute them; sized on the
+/// first step that uses them, nothing allocated per step after it.
 #[derive(Debug, Clone, Default)]
 pub struct ForcePressure {
     /// Per element slot, the pressure its force uses (Pa); meaningful for
     /// the active filled elements (the others use their own).
     pub pressure: Vec<f64>,
-    /// Per node, `[Σ φ, count]` over the filled elements around it.
-    sums: Vec<[f64; 2]>,
+    /// The node means of the filled elements' `φ` around each node.
+    means: NodeMeans,
     /// Per element slot, the piezometric shift `−ρ0 g·x` at its centroid
     /// (the grid does not move: computed once).
     shift: Vec<f64>,
@@ -61,9 +64,11 @@ pub fn smooth_force_pressures<const D: usize>(
     out: &mut ForcePressure,
 ) {
     let ns = simplices_per_cell(D);
-    let (nn, ne) = (mesh.node_count(), mesh.element_slots());
+    let ne = mesh.element_slots();
+    assert!(elems.volume.len() >= ne && elems.filled.len() >= ne && elems.mass.len() >= ne);
+    assert!(open.is_empty() || open.len() >= ne);
     out.pressure.resize(ne, 0.0);
-    out.sums.resize(nn, [0.0; 2]);
+    out.means.size_for(mesh.node_count());
     if out.shift.len() != ne {
         let centroids: Vec<Vector<D>> = (0..ns)
             .map(|s| mesh.local_vertices(s)[..=D].iter().sum::<Vector<D>>() * (mesh.h / (D as f64 + 1.0)))
@@ -71,32 +76,38 @@ pub fn smooth_force_pressures<const D: usize>(
         out.shift = (0..ne).map(|e| -water.rho0 * gravity.dot(&(mesh.cell_min(e / ns) + centroids[e % ns]))).collect();
     }
     let r = elems.active.range();
+    let lo = r.start;
     let shift = &out.shift;
-    // Only the nodes of active elements are read: clear them.
-    out.sums[Span::nodes_of(elems.active, mesh).range()].fill([0.0; 2]);
-    for e in r.clone() {
-        if elems.volume[e] <= 0.0 {
-            continue;
-        }
-        out.pressure[e] = water.pressure(elems.mass[e] / elems.volume[e]);
-        if smoothed(elems, open, e) {
-            let phi = out.pressure[e] + shift[e];
-            for &n in &mesh.element_nodes(e)[..=D] {
-                out.sums[n][0] += phi;
-                out.sums[n][1] += 1.0;
+    // Each element's own pressure, its piezometric one scattered to its nodes.
+    out.means.scatter(lo, &mut out.pressure[r.clone()], |first, block, b| {
+        let sums = b.sums_mut();
+        let mut touched = Span::EMPTY;
+        for (e, p) in (first..).zip(block.iter_mut()) {
+            if elems.volume[e] <= 0.0 {
+                continue;
+            }
+            *p = water.pressure(elems.mass[e] / elems.volume[e]);
+            if smoothed(elems, open, e) {
+                let phi = *p + shift[e];
+                for &n in &mesh.element_nodes(e)[..=D] {
+                    sums[n][0] += phi;
+                    sums[n][1] += 1.0;
+                }
+                touched.cover(e, e);
             }
         }
-    }
-    for e in r {
-        if !smoothed(elems, open, e) {
-            continue;
+        Span::nodes_of(touched, mesh)
+    });
+    let mean = out.means.means();
+    let w_mean = gamma / (D as f64 + 1.0);
+    out.pressure[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, p)| {
+        let e = lo + i;
+        if smoothed(elems, open, e) {
+            let node_mean: f64 = mesh.element_nodes(e)[..=D].iter().map(|&n| mean[n]).sum();
+            let s = shift[e];
+            *p = (1.0 - gamma) * (*p + s) + w_mean * node_mean - s;
         }
-        let nodes = mesh.element_nodes(e);
-        let mean = nodes[..=D].iter().map(|&n| out.sums[n][0] / out.sums[n][1]).sum::<f64>() / (D as f64 + 1.0);
-        let s = shift[e];
-        let own = out.pressure[e] + s;
-        out.pressure[e] = (1.0 - gamma) * own + gamma * mean - s;
-    }
+    });
 }
 
 #[cfg(test)]
@@ -124,6 +135,11 @@ mod tests {
         (mesh, elems)
     }
 
+    /// Inviscid water, no cavitation limit to meet here.
+    fn water() -> Water {
+        Water::new(1000.0, 2e6, 0.0, 0.0)
+    }
+
     /// The centroid of element `e`, from its nodes.
     fn centroid(mesh: &GridMesh<2>, e: usize) -> Vector<2> {
         mesh.element_nodes(e)[..3].iter().map(|&n| mesh.node_position(n)).sum::<Vector<2>>() / 3.0
@@ -134,7 +150,7 @@ mod tests {
     /// block too, where a node sees elements on one side only.
     #[test]
     fn water_at_rest_keeps_its_pressures() {
-        let water = Water::new(1000.0, 2e6, 0.0, 0.0);
+        let water = water();
         let g = Vector::<2>::new(0.0, -9.81);
         let (mesh, elems) =
             filled_grid(4, |m, e| water.density_for(1000.0 * 9.81 * (0.5 - centroid(m, e)[1])).max(1000.0));
@@ -154,7 +170,7 @@ mod tests {
     /// its share of the node means, and its neighbours take some.
     #[test]
     fn a_pressure_spike_is_spread_over_its_neighbours() {
-        let water = Water::new(1000.0, 2e6, 0.0, 0.0);
+        let water = water();
         let g = Vector::<2>::zeros();
         let spike = 2 * (1 + 4);
         let (mesh, elems) = filled_grid(4, |_, e| if e == spike { 1001.0 } else { 1000.0 });
@@ -178,7 +194,7 @@ mod tests {
     /// pressures give the same result as new ones, at every element.
     #[test]
     fn a_step_keeps_nothing_of_the_last() {
-        let water = Water::new(1000.0, 2e6, 0.0, 0.0);
+        let water = water();
         let g = Vector::<2>::new(0.0, -9.81);
         let (mesh, before) = filled_grid(4, |_, e| 1000.0 + 0.01 * (e % 7) as f64);
         let (_, now) = filled_grid(4, |_, e| 1000.5 + 0.02 * (e % 5) as f64);
@@ -190,10 +206,52 @@ mod tests {
         assert_eq!(kept.pressure, fresh.pressure);
     }
 
+    /// On several threads the result is the plain serial rule's: each
+    /// smoothed element blends its own `φ` with the mean of its nodes' means
+    /// of the smoothed elements' `φ`, with empty, partly filled and cut
+    /// elements among them.
+    #[test]
+    fn threads_match_the_plain_rule() {
+        let water = water();
+        let g = Vector::<2>::new(0.0, -9.81);
+        let (mesh, mut elems) = filled_grid(6, |_, e| 1000.0 + 0.37 * ((e * 7919) % 13) as f64);
+        let ne = mesh.element_slots();
+        for e in 0..ne {
+            elems.volume[e] = if e % 11 == 3 { 0.0 } else { 1.0 };
+            elems.filled[e] = e % 7 != 2;
+        }
+        let open: Vec<f64> = (0..ne).map(|e| if e % 9 == 4 { 0.6 } else { 1.0 }).collect();
+        let gamma = 0.4;
+        let phi = |e: usize| water.pressure(elems.mass[e] / elems.volume[e]) - 1000.0 * g.dot(&centroid(&mesh, e));
+        let smoothed = |e: usize| elems.filled[e] && elems.volume[e] > 0.0 && open[e] >= 1.0;
+        let node_mean = |n: usize| {
+            let around: Vec<usize> =
+                (0..ne).filter(|&e| smoothed(e) && mesh.element_nodes(e)[..3].contains(&n)).collect();
+            around.iter().map(|&e| phi(e)).sum::<f64>() / around.len() as f64
+        };
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        let mut fp = ForcePressure::default();
+        pool.install(|| smooth_force_pressures(&mesh, &water, &g, &open, &elems, gamma, &mut fp));
+        for e in (0..ne).filter(|&e| elems.volume[e] > 0.0) {
+            let own = water.pressure(elems.mass[e] / elems.volume[e]);
+            let want = if smoothed(e) {
+                let mean = mesh.element_nodes(e)[..3].iter().map(|&n| node_mean(n)).sum::<f64>() / 3.0;
+                (1.0 - gamma) * phi(e) + gamma * mean - (phi(e) - own)
+            } else {
+                own
+            };
+            assert!(
+                (fp.pressure[e] - want).abs() < 1e-9 * want.abs().max(1.0),
+                "element {e}: {} against {want}",
+                fp.pressure[e]
+            );
+        }
+    }
+
     /// Elements a solid cuts keep their own pressure and feed no mean.
     #[test]
     fn cut_elements_keep_their_own_pressure() {
-        let water = Water::new(1000.0, 2e6, 0.0, 0.0);
+        let water = water();
         let g = Vector::<2>::zeros();
         let spike = 2 * (1 + 4);
         let (mesh, elems) = filled_grid(4, |_, e| if e == spike { 1001.0 } else { 1000.0 });

@@ -10,6 +10,7 @@
 //! | [`nodes`] | nodal velocity and acceleration with the wall and inflow conditions |
 //! | [`remap`] | the updated momentum from the points' consistent mass matrix |
 //! | [`strain`] | strain increments, their smoothing, element densities |
+//! | [`node_means`] | element values averaged at the nodes, in parallel (both smoothings) |
 //! | [`point_pass`] | the one pass over the points |
 //! | [`shifting`] | point shifting: points move away from where they crowd |
 //! | [`monitor`] | the stability monitor |
@@ -37,6 +38,7 @@ pub mod locations;
 pub mod mapping;
 pub mod mesh;
 pub mod monitor;
+pub mod node_means;
 pub mod nodes;
 pub mod particles;
 pub mod point_pass;

@@ -14,38 +14,22 @@ use rayon::prelude::*;
 
 use crate::core::fields::{zero_outside, Elements, Span, PAR_MIN};
 use crate::core::mesh::{simplices_per_cell, GridMesh, Vector};
+use crate::core::node_means::NodeMeans;
 use crate::core::water::Water;
 
-/// Node-sized scratch for the smoothing average: the node means, and one
-/// scatter buffer per thread (zero outside its span).
+/// Node-sized scratch for the smoothing average, and the element slots the
+/// strain was written at last step.
 #[derive(Debug, Clone)]
 pub struct SmoothingScratch {
-    mean: Vec<f64>,
-    /// Nodes of `mean` written last step.
-    summed: Span,
-    threads: Vec<NodeSums>,
+    means: NodeMeans,
     /// Element slots of `strain` written last step.
     strained: Span,
-}
-
-/// One thread's `[Σ V_e Δε_e, Σ V_e]` per node, side by side so that an
-/// element adds to one place per node.
-#[derive(Debug, Clone)]
-struct NodeSums {
-    sums: Vec<[f64; 2]>,
-    nodes: Span,
 }
 
 impl SmoothingScratch {
     /// Scratch for `nodes` nodes, one buffer per thread of the current pool.
     pub fn new(nodes: usize) -> Self {
-        let threads = rayon::current_num_threads().max(1);
-        SmoothingScratch {
-            mean: vec![0.0; nodes],
-            summed: Span::EMPTY,
-            threads: (0..threads).map(|_| NodeSums { sums: vec![[0.0; 2]; nodes], nodes: Span::EMPTY }).collect(),
-            strained: Span::EMPTY,
-        }
+        SmoothingScratch { means: NodeMeans::new(nodes), strained: Span::EMPTY }
     }
 }
 
@@ -81,67 +65,60 @@ pub fn strain_increments<const D: usize>(
     scratch.strained = active;
     let (nn, ne) = (mesh.node_count(), mesh.element_slots());
     assert!(velocity.len() >= nn && elems.volume.len() >= ne && elems.filled.len() >= ne && r.end <= ne);
-    assert!(scratch.mean.len() >= nn && scratch.threads.iter().all(|b| b.sums.len() >= nn));
+    assert!(scratch.means.covers(nn));
     assert!(open.is_empty() || open.len() >= ne);
-    let k = scratch.threads.len();
-    let size = n.div_ceil(k).max(1);
     let dt_h = dt / mesh.h;
     // Every element has the same volume on this mesh, so the volume weights are
     // equal; they are kept explicit for an unstructured mesh.
     let ve = mesh.element_volume();
     let (volume, filled) = (&elems.volume, &elems.filled);
-    // Buffers that get no chunk (fewer elements than threads) must not keep last step's sums.
-    for b in scratch.threads.iter_mut().skip(n.div_ceil(size)) {
-        b.sums[b.nodes.range()].fill([0.0; 2]);
-        b.nodes = Span::EMPTY;
-    }
-    elems.strain[r.clone()].par_chunks_mut(size).zip(scratch.threads.par_iter_mut()).enumerate().for_each(
-        |(t, (strain, b))| {
-            b.sums[b.nodes.range()].fill([0.0; 2]);
-            let sums = &mut b.sums[..];
-            let block = lo + t * size..lo + t * size + strain.len();
-            let own = volume[block.clone()].iter().zip(&filled[block.clone()]);
-            for ((e, s), (&vol, &f)) in block.clone().zip(strain.iter_mut()).zip(own) {
-                if vol <= 0.0 {
-                    *s = 0.0;
-                    continue;
-                }
-                // SAFETY: `e` is an active element slot of `mesh` and `velocity` covers its nodes (asserted above).
-                let (nodes, _) = unsafe { mesh.element_unchecked(e) };
-                // Σ_k (v_(k+1) − v_k)[πk], one copy per simplex type.
-                // (`D!` written here, not captured: the closure would read it from memory.)
-                let div_h = mesh.with_simplex_perm(
-                    e % simplices_per_cell(D),
-                    #[inline(always)]
-                    |perm| {
-                        // SAFETY: as above.
-                        let v = |j: usize, d: usize| unsafe { velocity.get_unchecked(nodes[j])[d] };
-                        let mut div = v(1, perm[0]) - v(0, perm[0]);
-                        for k in 1..D {
-                            div += v(k + 1, perm[k]) - v(k, perm[k]);
-                        }
-                        div
-                    },
-                );
-                *s = div_h * dt_h;
-                if smooth.is_some() && f {
-                    // SAFETY: `open` is empty or covers every element slot (asserted above).
-                    let w = if open.is_empty() { ve } else { ve * unsafe { *open.get_unchecked(e) } };
-                    let add = [w * *s, w];
-                    for &nd in &nodes[..=D] {
-                        // SAFETY: the buffers cover every node (asserted above).
-                        let x = unsafe { sums.get_unchecked_mut(nd) };
-                        x[0] += add[0];
-                        x[1] += add[1];
+    scratch.means.scatter(lo, &mut elems.strain[r.clone()], |first, strain, b| {
+        let sums = b.sums_mut();
+        let block = first..first + strain.len();
+        let own = volume[block.clone()].iter().zip(&filled[block.clone()]);
+        for ((e, s), (&vol, &f)) in block.clone().zip(strain.iter_mut()).zip(own) {
+            if vol <= 0.0 {
+                *s = 0.0;
+                continue;
+            }
+            // SAFETY: `e` is an active element slot of `mesh` and `velocity` covers its nodes (asserted above).
+            let (nodes, _) = unsafe { mesh.element_unchecked(e) };
+            // Σ_k (v_(k+1) − v_k)[πk], one copy per simplex type.
+            // (`D!` written here, not captured: the closure would read it from memory.)
+            let div_h = mesh.with_simplex_perm(
+                e % simplices_per_cell(D),
+                #[inline(always)]
+                |perm| {
+                    // SAFETY: as above.
+                    let v = |j: usize, d: usize| unsafe { velocity.get_unchecked(nodes[j])[d] };
+                    let mut div = v(1, perm[0]) - v(0, perm[0]);
+                    for k in 1..D {
+                        div += v(k + 1, perm[k]) - v(k, perm[k]);
                     }
+                    div
+                },
+            );
+            *s = div_h * dt_h;
+            if smooth.is_some() && f {
+                // SAFETY: `open` is empty or covers every element slot (asserted above).
+                let w = if open.is_empty() { ve } else { ve * unsafe { *open.get_unchecked(e) } };
+                let add = [w * *s, w];
+                for &nd in &nodes[..=D] {
+                    // SAFETY: the buffers cover every node (asserted above).
+                    let x = unsafe { sums.get_unchecked_mut(nd) };
+                    x[0] += add[0];
+                    x[1] += add[1];
                 }
             }
-            b.nodes = if smooth.is_some() { Span::nodes_of(ends(filled, block), mesh) } else { Span::EMPTY };
-        },
-    );
+        }
+        if smooth.is_some() {
+            Span::nodes_of(ends(filled, block), mesh)
+        } else {
+            Span::EMPTY
+        }
+    });
     let Some(beta) = smooth else { return };
-    node_means(scratch);
-    let mean = &scratch.mean;
+    let mean = scratch.means.means();
     let (w_mean, w_own) = (beta / (D as f64 + 1.0), 1.0 - beta);
     elems.strain[r].par_iter_mut().zip(filled[lo..lo + n].par_iter()).enumerate().with_min_len(PAR_MIN).for_each(
         |(i, (s, &f))| {
@@ -169,30 +146,6 @@ fn ends(marked: &[bool], block: std::ops::Range<usize>) -> Span {
         s.cover(block.start + first, block.start + last);
     }
     s
-}
-
-/// Sums the threads' node buffers and leaves in `scratch.mean` the
-/// volume-weighted mean of the filled elements' values at each node they
-/// touch (zero elsewhere).
-fn node_means(scratch: &mut SmoothingScratch) {
-    let span = scratch.threads.iter().fold(Span::EMPTY, |s, b| s.union(b.nodes));
-    zero_outside(&mut scratch.mean, scratch.summed, span, 0.0);
-    scratch.summed = span;
-    let r = span.range();
-    let lo = r.start;
-    let threads = &scratch.threads;
-    assert!(threads.iter().all(|b| b.sums.len() >= r.end));
-    scratch.mean[r].par_iter_mut().enumerate().with_min_len(PAR_MIN).for_each(|(i, m)| {
-        // SAFETY: `lo + i` lies in the span, which every buffer covers (asserted above).
-        let sum = |b: &NodeSums| unsafe { *b.sums.get_unchecked(lo + i) };
-        let [mut a, mut w] = sum(&threads[0]);
-        for b in &threads[1..] {
-            let [x, y] = sum(b);
-            a += x;
-            w += y;
-        }
-        *m = if w > 0.0 { a / w } else { 0.0 };
-    });
 }
 
 /// The per-element part of the density update, computed once per element
