@@ -16,9 +16,9 @@
 use mpflow_solver::{Plan, Scene, SceneError, SolverError};
 
 use super::config::Limits;
+use super::echo::{truncate, MAX_ECHO};
 use super::limits::{self, TooLong};
 use super::proto as pb;
-use super::status::{truncate, MAX_ECHO};
 
 /// Why a case was refused. Each message names the field at fault and what is allowed.
 #[derive(Debug, thiserror::Error)]

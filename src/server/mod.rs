@@ -17,6 +17,7 @@
 //! | [`relay`] | live state across servers, through the store |
 //! | [`convert`] | solver and store types → API messages |
 //! | [`status`] | errors → gRPC statuses, with echoed input capped |
+//! | [`echo`] | how much of a client's input a reply may quote |
 //! | [`shutdown`] | SIGINT / SIGTERM and the [`shutdown::Shutdown`] listener |
 //! | [`health_probe`] | `mpflow health`, the container's health check |
 //!
@@ -35,6 +36,7 @@ pub mod auth;
 pub mod case_spec;
 pub mod config;
 pub mod convert;
+pub mod echo;
 pub mod health_probe;
 pub mod lease;
 pub mod limits;
@@ -208,7 +210,7 @@ fn default_server_id() -> String {
         .unwrap_or_else(|| "host".into());
     let mut h = std::collections::hash_map::RandomState::new().build_hasher();
     h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_nanos());
-    format!("{}-{}-{:06x}", status::truncate(&host, 64), std::process::id(), h.finish() & 0xff_ffff)
+    format!("{}-{}-{:06x}", echo::truncate(&host, 64), std::process::id(), h.finish() & 0xff_ffff)
 }
 
 /// Runs the server on `listener` until `stop` resolves, then shuts down.
@@ -219,7 +221,7 @@ pub async fn serve(
 ) -> Result<(), ServeError> {
     let server_id = config.server_id.clone().unwrap_or_else(default_server_id);
     if server_id.is_empty() || server_id.len() > 128 {
-        return Err(ServeError::ServerId(status::truncate(&server_id, 64)));
+        return Err(ServeError::ServerId(echo::truncate(&server_id, 64)));
     }
     let tls = config.tls.as_ref().map(tls::load).transpose()?;
     if let store::Database::Sqlite(path) = &config.db {

@@ -23,10 +23,9 @@ use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
 use tracing::{info, Instrument as _};
 
+use super::echo::truncate;
 use super::proto as pb;
-use super::status::{
-    bounded, internal, invalid_case, invalid_field, job_id, not_found, shutting_down, too_long, truncate,
-};
+use super::status::{bounded, internal, invalid_case, invalid_field, job_id, not_found, shutting_down, too_long};
 use super::store::{Inserted, NewJob, State, StoredReport};
 use super::{case_spec, convert, limits, relay, Shared};
 

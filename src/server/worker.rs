@@ -196,7 +196,7 @@ const MAX_ERROR: usize = 2000;
 
 async fn finish(ctx: &Shared, job: &JobRecord, live: &LiveJob, outcome: Outcome) {
     let me = ctx.server_id.as_str();
-    let error = |e: &str| super::status::truncate(e, MAX_ERROR);
+    let error = |e: &str| super::echo::truncate(e, MAX_ERROR);
     let stored = match outcome {
         _ if live.lost.load(Ordering::SeqCst) => {
             warn!("the lease was lost; this run's outcome is not stored (another server runs the job)");
