@@ -155,6 +155,27 @@ fn a_discharge_inflow_feeds_a_uniform_channel_quietly() {
     assert!(points < 1.02 * 4040.0, "{points}");
 }
 
+/// A depth read in a scene fed by a discharge has no default reference:
+/// the opening reaches above the water, so its height is no depth (a
+/// dyke's landward face read "94 %" against its 0.35 m opening). With no
+/// inflow, or a velocity inflow, the default stays as it was.
+#[test]
+fn a_discharge_inflow_sets_no_default_depth_reference() {
+    let depth = r#"
+        [[metrics]]
+        name = "depth"
+        from = 0.2
+        to = 1.8
+        "#;
+    let scene = discharge_channel(0.1, depth).with_overrides(&["time.end=0.002"]).unwrap();
+    let reference = |r: &Report| r.metrics.iter().find(|m| m.name == "depth").unwrap().reference;
+    assert_eq!(reference(&run(&scene)), None);
+    let mut by_velocity = scene.clone();
+    by_velocity.inflow[0].discharge = None;
+    let by_velocity = by_velocity.with_overrides(&["inflow.0.velocity=0.5", "inflow.0.max=[0.0, 0.1]"]).unwrap();
+    assert_eq!(reference(&run(&by_velocity)), Some(0.1));
+}
+
 /// A discharge inflow feeding a pool whose level lies between grid rows
 /// (4.75 cells) is as quiet at its opening as in the channel: the end wall
 /// starts above the cell that holds the stream's surface. With the wall

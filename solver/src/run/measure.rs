@@ -208,9 +208,15 @@ impl<'a, const D: usize> Measure<'a, D> {
             .fold(0.0, f64::max)
     }
 
-    /// Reference depth: the first inflow's opening height, else the first water body's.
+    /// Reference depth: the first inflow's opening height, else the first
+    /// water body's. None for an inflow given by discharge: its opening
+    /// reaches above the water, whose depth is free (a dyke's read "94 %"
+    /// against its 0.35 m opening); such scenes give their own reference.
     fn reference_depth(&self) -> Option<f64> {
         if let Some(i) = self.scene.inflow.first() {
+            if i.discharge.is_some() {
+                return None;
+            }
             if i.face.axis() != 1 {
                 return Some(i.max[1] - i.min[1]);
             }
