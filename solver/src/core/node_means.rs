@@ -115,7 +115,8 @@ mod tests {
     use super::*;
 
     /// Values scattered from many blocks, on several threads, give the plain
-    /// weighted means, and a second round keeps nothing of the first.
+    /// weighted means, and a later round keeps nothing of the earlier ones,
+    /// also in a buffer that gets no block (fewer elements than threads).
     #[test]
     fn blocks_on_threads_give_the_plain_means() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
@@ -123,10 +124,9 @@ mod tests {
             let nodes = 12;
             // Element e touches nodes e and e + 1 with value x_e, weight w_e.
             let mut m = NodeMeans::new(nodes);
-            for round in 0..2 {
+            for (round, lo) in [0, 1, 8].into_iter().enumerate() {
                 let elems: Vec<(f64, f64)> =
                     (0..10).map(|e| ((e * (round + 2)) as f64, 1.0 + (e % 3) as f64)).collect();
-                let lo = round; // the second round starts one slot later
                 let mut values = vec![0.0; elems.len() - lo];
                 m.scatter(lo, &mut values, |first, block, b| {
                     let mut span = Span::EMPTY;
