@@ -140,6 +140,14 @@ mod tests {
         Water::new(1000.0, 2e6, 0.0, 0.0)
     }
 
+    /// A 4 × 4 grid of still water without gravity, one element of which
+    /// (returned last) is compressed to 1001 kg/m³.
+    fn spike_grid() -> (GridMesh<2>, Elements, usize) {
+        let spike = 2 * (1 + 4);
+        let (mesh, elems) = filled_grid(4, |_, e| if e == spike { 1001.0 } else { 1000.0 });
+        (mesh, elems, spike)
+    }
+
     /// The centroid of element `e`, from its nodes.
     fn centroid(mesh: &GridMesh<2>, e: usize) -> Vector<2> {
         mesh.element_nodes(e)[..3].iter().map(|&n| mesh.node_position(n)).sum::<Vector<2>>() / 3.0
@@ -170,10 +178,8 @@ mod tests {
     /// its share of the node means, and its neighbours take some.
     #[test]
     fn a_pressure_spike_is_spread_over_its_neighbours() {
-        let water = water();
-        let g = Vector::<2>::zeros();
-        let spike = 2 * (1 + 4);
-        let (mesh, elems) = filled_grid(4, |_, e| if e == spike { 1001.0 } else { 1000.0 });
+        let (water, g) = (water(), Vector::<2>::zeros());
+        let (mesh, elems, spike) = spike_grid();
         let dp = water.pressure(1001.0);
         let mut fp = ForcePressure::default();
         for gamma in [0.0, 0.5] {
@@ -251,10 +257,8 @@ mod tests {
     /// Elements a solid cuts keep their own pressure and feed no mean.
     #[test]
     fn cut_elements_keep_their_own_pressure() {
-        let water = water();
-        let g = Vector::<2>::zeros();
-        let spike = 2 * (1 + 4);
-        let (mesh, elems) = filled_grid(4, |_, e| if e == spike { 1001.0 } else { 1000.0 });
+        let (water, g) = (water(), Vector::<2>::zeros());
+        let (mesh, elems, spike) = spike_grid();
         let mut open = vec![1.0; mesh.element_slots()];
         open[spike] = 0.5;
         let mut fp = ForcePressure::default();
